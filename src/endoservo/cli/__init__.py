@@ -1,0 +1,40 @@
+"""The ``endoservo`` command line (Typer + Rich).
+
+The CLI holds no logic: each command parses its options, calls one library function and
+prints or writes what it returns. A user mistake (an :class:`~endoservo.errors.EndoservoError`)
+is printed as one red line and exits with status 2, never as a traceback.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import typer
+from rich.console import Console
+
+from endoservo.errors import EndoservoError
+
+from . import bench, plant, render, run
+
+app = typer.Typer(
+    name="endoservo",
+    help="Markerless, vision-based hysteresis compensation for tendon-sheath robots.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+app.add_typer(plant.app, name="plant")
+app.add_typer(bench.app, name="bench")
+app.command("render")(render.render)
+app.command("run")(run.run)
+
+err_console = Console(stderr=True)
+
+
+def main() -> None:
+    """Entry point of the console script."""
+    try:
+        app()
+    except EndoservoError as exc:
+        err_console.print(f"[bold red]error:[/] {exc}", highlight=False)
+        sys.exit(2)

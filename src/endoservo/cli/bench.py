@@ -1,0 +1,50 @@
+"""``endoservo bench``: benchmarks that print figures (never timed unit tests)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from ._common import console, maybe_write_json
+
+app = typer.Typer(help="Benchmarks: they print medians and ratios measured in one process.")
+
+JsonOpt = Annotated[Path | None, typer.Option("--json", help="Also write the figures as JSON.")]
+
+
+def _print(title: str, figures: dict[str, float]) -> None:
+    table = Table(title=title)
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    for k, v in figures.items():
+        table.add_row(k, f"{v:.3f}" if isinstance(v, float) else str(v))
+    console.print(table)
+
+
+@app.command("plant")
+def bench_plant(
+    repeats: Annotated[int, typer.Option(help="Timed repetitions.")] = 30,
+    json_path: JsonOpt = None,
+) -> None:
+    """Wall time of one simulated second, both joints at 1 kHz (target: <= 50 ms)."""
+    from endoservo.plant.bench import run_plant_benchmark
+
+    figures = run_plant_benchmark(repeats=repeats)
+    _print("plant: one simulated second, 2 joints, 1 kHz, one core", figures)
+    maybe_write_json(json_path, figures)
+
+
+@app.command("render")
+def bench_render(
+    repeats: Annotated[int, typer.Option(help="Timed repetitions.")] = 200,
+    json_path: JsonOpt = None,
+) -> None:
+    """Endoscope frame at 640x480 (target <= 30 ms) and CAD silhouette at 100x100 (<= 3 ms)."""
+    from endoservo.scene.bench import run_render_benchmark
+
+    figures = run_render_benchmark(repeats=repeats)
+    _print("render: p50 / p99 per frame", figures)
+    maybe_write_json(json_path, figures)

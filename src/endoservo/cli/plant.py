@@ -1,0 +1,193 @@
+"""``endoservo plant``: sweep, fit, predict and loop plots of the tendon-sheath plant."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from endoservo.errors import EndoservoError
+from endoservo.experiments.metrics import hysteresis_size_deg
+from endoservo.experiments.plant_sweep import run_open_loop, sweep
+from endoservo.plant.fit import evaluate_physics, fit_bouc_wen, fit_physics, tendon_params_summary
+from endoservo.plant.profiles import DEFAULT_PROFILE, Profile, load_profile, save_profile
+from endoservo.plant.recordings import Recording, load_recording
+
+from ._common import console, maybe_write_json, rows_table
+
+app = typer.Typer(help="The tendon-sheath plant: sweeps, fitting to recordings, loop plots.")
+
+PAPER_BENDS_DEG = [0.0, 90.0, 180.0, 270.0]
+SWEEP_COLUMNS = ["bend_deg", "joint", "hysteresis_size_deg", "rmse_deg", "loop_width_deg",
+                 "output_min_deg", "output_max_deg"]  # fmt: skip
+FIT_COLUMNS = ["recording", "bend_deg", "joint", "model", "hysteresis_size_deg",
+               "measured_hysteresis_size_deg", "rmse_deg"]  # fmt: skip
+
+ProfileOpt = Annotated[
+    str,
+    typer.Option("--profile", help="Built-in profile (paper, recorded) or a profile JSON path."),
+]
+JsonOpt = Annotated[
+    Path | None, typer.Option("--json", help="Also write the rows to this JSON file.")
+]
+BendsOpt = Annotated[
+    list[float] | None, typer.Option("--bend-deg", help="Sheath bend(s), deg; repeat the option.")
+]
+
+
+def _evaluated_mask(rec: Recording):
+    """Recording samples after the first period of its desired signal (as for the sweep)."""
+    import numpy as np
+
+    d = rec.desired_deg - rec.desired_deg.mean()
+    spectrum = np.abs(np.fft.rfft(d))
+    freqs = np.fft.rfftfreq(len(d), d=float(np.median(np.diff(rec.t_s))))
+    f = freqs[1:][np.argmax(spectrum[1:])] if len(freqs) > 1 else 0.0
+    period = 1.0 / f if f > 0 else 0.0
+    mask = rec.t_s - rec.t_s[0] > period
+    return mask if mask.sum() >= 2 else np.ones_like(mask)
+
+
+def _fit_row(rec: Recording, bend: float, simulated, rmse: float, model: str) -> dict:
+    m = _evaluated_mask(rec)
+    return {
+        "recording": rec.name,
+        "bend_deg": float(bend),
+        "joint": 1,
+        "model": model,
+        "hysteresis_size_deg": hysteresis_size_deg(rec.desired_deg, simulated, m),
+        "measured_hysteresis_size_deg": hysteresis_size_deg(rec.desired_deg, rec.measured_deg, m),
+        "rmse_deg": rmse,
+    }
+
+
+@app.command("sweep")
+def sweep_cmd(
+    profile: ProfileOpt = DEFAULT_PROFILE,
+    bend_deg: BendsOpt = None,
+    json_path: JsonOpt = None,
+) -> None:
+    """Hysteresis size and RMSE per joint and bend, open loop, on the reference sine."""
+    prof = load_profile(profile)
+    bends = bend_deg or PAPER_BENDS_DEG
+    rows = sweep(prof.plant, bends)
+    console.print(rows_table(f"open-loop sweep, profile {prof.name!r}", rows, SWEEP_COLUMNS))
+    maybe_write_json(json_path, rows)
+
+
+def _load_all(
+    recordings: list[Path], bends: list[float] | None
+) -> tuple[list[Recording], list[float]]:
+    if not recordings:
+        raise EndoservoError("no recording given; valid: one or more recording CSV paths")
+    bends = bends or []
+    if len(bends) != len(recordings):
+        raise EndoservoError(
+            f"{len(recordings)} recording(s) but {len(bends)} --bend-deg value(s); "
+            "valid: one --bend-deg per recording, in the same order"
+        )
+    return [load_recording(p) for p in recordings], bends
+
+
+@app.command("fit")
+def fit_cmd(
+    recordings: Annotated[list[Path], typer.Argument(help="Recording CSV files.")],
+    out: Annotated[Path, typer.Option("--out", help="Where to write the identified profile JSON.")],
+    bend_deg: BendsOpt = None,
+    profile: ProfileOpt = DEFAULT_PROFILE,
+    global_samples: Annotated[int, typer.Option(help="Sobol points of the global search.")] = 32,
+    local_starts: Annotated[int, typer.Option(help="Least-squares runs.")] = 2,
+    max_evaluations: Annotated[int, typer.Option(help="Evaluations per least-squares run.")] = 120,
+    bouc_wen: Annotated[bool, typer.Option(help="Also fit Bouc-Wen per recording.")] = True,
+    json_path: JsonOpt = None,
+) -> None:
+    """Identify one shared physics parameter set (only the bend differs) from recordings."""
+    recs, bends = _load_all(recordings, bend_deg)
+    base = load_profile(profile)
+    with Progress(TextColumn("[bold]fitting[/]"), BarColumn(), TextColumn("{task.completed} sims"),
+                  TextColumn("best RMSE {task.fields[best]:.2f}°"), TimeElapsedColumn(),
+                  console=console, transient=True) as bar:  # fmt: skip
+        task = bar.add_task("fit", total=None, best=float("nan"))
+        result = fit_physics(
+            recs, bends, base.plant, global_samples=global_samples, local_starts=local_starts,
+            max_evaluations=max_evaluations,
+            progress=lambda n, best: bar.update(task, completed=n, best=best),
+        )  # fmt: skip
+    rows = [_fit_row(r, f.bend_deg, f.simulated_deg, f.rmse_deg, "physics")
+            for r, f in zip(recs, result.fits, strict=True)]  # fmt: skip
+    bw_params = {}
+    if bouc_wen:
+        for rec, bend in zip(recs, bends, strict=True):
+            bw = fit_bouc_wen(rec, bend)
+            rows.append(_fit_row(rec, bend, bw.fit.simulated_deg, bw.fit.rmse_deg, "bouc-wen"))
+            bw_params[rec.name] = {"bend_deg": bend, **vars(bw.params)}
+    fitted = Profile(
+        name=out.stem,
+        description="identified by `endoservo plant fit` from " + ", ".join(r.name for r in recs),
+        plant=result.config,
+        fit={
+            "recordings": [
+                {"name": r.name, "bend_deg": b} for r, b in zip(recs, bends, strict=True)
+            ],
+            "rmse_deg": {f.recording: f.rmse_deg for f in result.fits},
+            "evaluations": result.evaluations,
+            "bouc_wen_per_recording": bw_params,
+        },
+    )
+    save_profile(out, fitted)
+    console.print(rows_table("fit: RMSE per recording", rows, FIT_COLUMNS))
+    for k, v in tendon_params_summary(result.config.tendon).items():
+        console.print(f"  {k} = {v:.4g}")
+    console.print(f"wrote profile {out}")
+    maybe_write_json(json_path, rows)
+
+
+@app.command("predict")
+def predict_cmd(
+    recordings: Annotated[list[Path], typer.Argument(help="Recording CSV files.")],
+    profile: ProfileOpt = "recorded",
+    bend_deg: BendsOpt = None,
+    json_path: JsonOpt = None,
+) -> None:
+    """Simulate each recording's desired signal at its bend and compare with its measurement."""
+    recs, bends = _load_all(recordings, bend_deg)
+    prof = load_profile(profile)
+    fits = evaluate_physics(prof.plant, recs, bends)
+    rows = [_fit_row(r, f.bend_deg, f.simulated_deg, f.rmse_deg, "physics")
+            for r, f in zip(recs, fits, strict=True)]  # fmt: skip
+    console.print(rows_table(f"prediction, profile {prof.name!r}", rows, FIT_COLUMNS))
+    maybe_write_json(json_path, rows)
+
+
+@app.command("loop")
+def loop_cmd(
+    out: Annotated[Path, typer.Option("--out", help="Directory for the loop plots (PNG).")],
+    bend_deg: BendsOpt = None,
+    profile: ProfileOpt = DEFAULT_PROFILE,
+    recording: Annotated[
+        list[Path] | None,
+        typer.Option("--recording", help="Recording(s) to overlay, one per --bend-deg, in order."),
+    ] = None,
+) -> None:
+    """Save hysteresis-loop plots (desired against actual), one per bend."""
+    from endoservo.plots.loops import plot_open_loop
+
+    prof = load_profile(profile)
+    bends = bend_deg or PAPER_BENDS_DEG
+    recs: list[Recording | None] = [None] * len(bends)
+    if recording:
+        if len(recording) != len(bends):
+            raise EndoservoError(
+                f"{len(recording)} --recording value(s) for {len(bends)} bend(s); "
+                "valid: one per bend"
+            )
+        recs = [load_recording(p) for p in recording]
+    for bend, rec in zip(bends, recs, strict=True):
+        run = run_open_loop(prof.plant, bend)
+        sim_rec = None
+        if rec is not None:
+            sim_rec = evaluate_physics(prof.plant, [rec], [bend])[0].simulated_deg
+        path = plot_open_loop(run, out / f"loop_bend_{bend:03.0f}.png", prof.name, rec, sim_rec)
+        console.print(f"wrote {path}")

@@ -1,0 +1,71 @@
+"""Errors raised for user mistakes, and small validators that produce them.
+
+Every validator names the parameter, the offending value and what is valid, so that a
+bad input never surfaces as a traceback from deep inside NumPy, MuJoCo or torch.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+
+
+class EndoservoError(ValueError):
+    """A user-facing error: bad input, a bad file or a bad configuration."""
+
+
+def check_finite(name: str, value: float) -> float:
+    """Return ``value`` as float if it is a finite number, else raise.
+
+    Parameters
+    ----------
+    name
+        The parameter's name, used in the message.
+    value
+        The value to check.
+    """
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise EndoservoError(f"{name}={value!r} is not a number; expected a finite float") from None
+    if not math.isfinite(x):
+        raise EndoservoError(f"{name}={value!r} is not finite; expected a finite float")
+    return x
+
+
+def check_positive(name: str, value: float, *, allow_zero: bool = False) -> float:
+    """Return ``value`` if it is finite and > 0 (or >= 0 with ``allow_zero``), else raise."""
+    x = check_finite(name, value)
+    if x < 0 or (x == 0 and not allow_zero):
+        valid = ">= 0" if allow_zero else "> 0"
+        raise EndoservoError(f"{name}={value!r} is out of range; valid: a finite value {valid}")
+    return x
+
+
+def check_range(name: str, value: float, low: float, high: float, unit: str = "") -> float:
+    """Return ``value`` if it is finite and within ``[low, high]``, else raise."""
+    x = check_finite(name, value)
+    if not low <= x <= high:
+        raise EndoservoError(
+            f"{name}={value!r}{unit} is out of range; valid: {low:g}{unit} to {high:g}{unit}"
+        )
+    return x
+
+
+def check_int(name: str, value: int, low: int, high: int | None = None) -> int:
+    """Return ``value`` if it is an integer within ``[low, high]``, else raise."""
+    if isinstance(value, bool) or not isinstance(value, int | float) or int(value) != value:
+        raise EndoservoError(f"{name}={value!r} is not an integer")
+    v = int(value)
+    if v < low or (high is not None and v > high):
+        valid = f">= {low}" if high is None else f"{low} to {high}"
+        raise EndoservoError(f"{name}={value!r} is out of range; valid: an integer {valid}")
+    return v
+
+
+def check_choice(name: str, value: str, choices: Iterable[str]) -> str:
+    """Return ``value`` if it is one of ``choices``, else raise."""
+    options = list(choices)
+    if value not in options:
+        raise EndoservoError(f"{name}={value!r} is unknown; valid: {', '.join(options)}")
+    return value

@@ -1,0 +1,170 @@
+"""The Bouc–Wen hysteresis model: the paper authors' alternative plant and feed-forward model.
+
+.. math::
+
+    \\dot h = A\\dot\\theta_d - \\beta|\\dot\\theta_d||h|^{n-1}h - \\gamma\\dot\\theta_d|h|^n ,
+    \\qquad \\theta_{out} = \\alpha\\theta_d - \\beta_s h
+
+with θ in degrees. The defaults are the authors' fit for a 1-DOF ±60° sine at the 0°
+configuration. The model has no notion of the sheath's bend: identified at one
+configuration, it is wrong at the others, which is the point the paper makes.
+
+Since ḣ is proportional to θ̇_d, the model is integrated in θ_d rather than in time:
+dh = [A − (β·sign(dθ_d·h) + γ)|h|^n]·dθ_d, with sub-steps, which is exact in the
+rate-independent sense and stable for the large exponents the fits produce.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+from endoservo.errors import check_finite, check_range
+from endoservo.plant.config import EncoderConfig
+from endoservo.plant.tsm import PlantReading, PlantTrajectory, check_commands
+
+FloatArray = NDArray[np.float64]
+
+#: Sub-steps of the θ_d-integration per control step.
+SUBSTEPS = 4
+
+
+@dataclass(frozen=True, kw_only=True)
+class BoucWenParams:
+    """Bouc–Wen parameters (θ in degrees). Defaults: the authors' fit, ±60° sine at 0°."""
+
+    a: float = 0.3925
+    beta: float = 0.4624
+    gamma: float = -0.3181
+    n: float = 8.4292
+    alpha: float = 1.0722
+    beta_s: float = 14.2741
+
+    def __post_init__(self) -> None:
+        for name in ("a", "beta", "gamma", "alpha", "beta_s"):
+            check_finite(name, getattr(self, name))
+        check_range("n", self.n, 0.5, 50.0)
+
+    def as_array(self) -> FloatArray:
+        """(a, beta, gamma, n, alpha, beta_s) as a float array."""
+        return np.array([self.a, self.beta, self.gamma, self.n, self.alpha, self.beta_s])
+
+
+@njit(cache=True)
+def _integrate(theta_d: np.ndarray, h0: float, theta0: float, p: np.ndarray, out_h: np.ndarray):
+    a, beta, gamma, n = p[0], p[1], p[2], p[3]
+    h = h0
+    prev = theta0
+    for t in range(theta_d.shape[0]):
+        step = (theta_d[t] - prev) / SUBSTEPS
+        for _ in range(SUBSTEPS):
+            s = 1.0 if step * h > 0.0 else (-1.0 if step * h < 0.0 else 0.0)
+            h += (a - (beta * s + gamma) * abs(h) ** n) * step
+        prev = theta_d[t]
+        out_h[t] = h
+    return h
+
+
+def bouc_wen_response(
+    theta_d_deg: FloatArray, params: BoucWenParams, h0: float = 0.0, theta0_deg: float = 0.0
+) -> tuple[FloatArray, FloatArray]:
+    """Output angle and hysteretic state for a desired-angle sequence (T,), deg.
+
+    Returns
+    -------
+    theta_out_deg, h
+        The model's output (T,), deg, and its internal state (T,).
+    """
+    th = np.ascontiguousarray(theta_d_deg, dtype=np.float64)
+    h = np.empty_like(th)
+    p = params.as_array()
+    _integrate(th, h0, theta0_deg, p, h)
+    return params.alpha * th - params.beta_s * h, h
+
+
+class BoucWenPlant:
+    """A plant whose joints follow the Bouc–Wen model, behind the :class:`Plant` protocol.
+
+    Parameters
+    ----------
+    params
+        Model parameters, shared by all joints.
+    n_joints
+        Number of joints.
+    dt_s
+        Control period (s).
+    encoder
+        The joint encoder.
+    """
+
+    def __init__(
+        self,
+        params: BoucWenParams | None = None,
+        *,
+        n_joints: int = 2,
+        dt_s: float = 0.001,
+        encoder: EncoderConfig | None = None,
+    ) -> None:
+        self.params = params or BoucWenParams()
+        self._n_joints = n_joints
+        self._dt_s = dt_s
+        self.encoder = encoder or EncoderConfig()
+        self._h = np.zeros(n_joints)
+        self._theta_d = np.zeros(n_joints)
+        self._theta = np.zeros(n_joints)
+
+    @property
+    def n_joints(self) -> int:
+        """Number of joints."""
+        return self._n_joints
+
+    @property
+    def dt_s(self) -> float:
+        """Control period (s)."""
+        return self._dt_s
+
+    def reset(self) -> None:
+        """Zero the hysteretic state and the joints."""
+        self._h[:] = 0.0
+        self._theta_d[:] = 0.0
+        self._theta[:] = 0.0
+
+    def _advance(self, cmd: FloatArray) -> FloatArray:
+        out = np.empty_like(cmd)
+        for j in range(self.n_joints):
+            col = np.ascontiguousarray(cmd[:, j])
+            theta, h = bouc_wen_response(col, self.params, self._h[j], self._theta_d[j])
+            out[:, j] = theta
+            self._h[j] = h[-1]
+            self._theta_d[j] = col[-1]
+        return out
+
+    def step(self, theta_cmd_deg: FloatArray) -> PlantReading:
+        """Apply joint commands (J,), deg, for one period."""
+        cmd = check_commands(theta_cmd_deg, self.n_joints, trajectory=False)
+        old = self._theta.copy()
+        self._theta = self._advance(cmd[None, :])[0]
+        return PlantReading(
+            theta_deg=self._theta.copy(),
+            encoder_deg=self.encoder.quantise_deg(self._theta),
+            theta_vel_deg_s=(self._theta - old) / self.dt_s,
+            motor_deg=np.full((self.n_joints, 2), np.nan),
+        )
+
+    def simulate(self, theta_cmd_deg: FloatArray) -> PlantTrajectory:
+        """Apply a command trajectory (T, J), deg."""
+        cmd = check_commands(theta_cmd_deg, self.n_joints, trajectory=True)
+        theta = self._advance(cmd)
+        self._theta = theta[-1].copy()
+        nan = np.full((cmd.shape[0], self.n_joints, 2), np.nan)
+        return PlantTrajectory(
+            t_s=self.dt_s * np.arange(1, cmd.shape[0] + 1),
+            theta_cmd_deg=cmd,
+            theta_deg=theta,
+            encoder_deg=self.encoder.quantise_deg(theta),
+            motor_deg=nan,
+            tension_n=nan.copy(),
+        )

@@ -1,0 +1,146 @@
+"""Open-loop recordings from a tendon-sheath bench: reading, checking, resampling.
+
+Two CSV layouts are accepted, both with one header line:
+
+* the bench format of ``data/tsm-recordings/``
+  (``t_s,desired_deg,desired_vel_deg_s,measured_deg,aux_1,...``), whose logger wrote each
+  sample several times: rows with a repeated ``t_s`` are dropped (the first is kept);
+* any CSV whose header holds at least ``t_s,desired_deg,measured_deg``.
+
+A recording is one joint (1-DOF): the desired angle went through ideal kinematics with no
+compensation, and the measured angle is the joint encoder's.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from endoservo.errors import EndoservoError
+
+FloatArray = NDArray[np.float64]
+
+REQUIRED_COLUMNS = ("t_s", "desired_deg", "measured_deg")
+#: A recording shorter than this many distinct samples cannot be fitted.
+MIN_SAMPLES = 10
+
+
+@dataclass(frozen=True)
+class Recording:
+    """One open-loop recording of one joint.
+
+    Attributes
+    ----------
+    name
+        The file name.
+    t_s
+        Sample times (T,), s, strictly increasing, starting anywhere.
+    desired_deg
+        Desired (commanded) joint angle (T,), deg.
+    measured_deg
+        Measured joint angle (T,), deg.
+    """
+
+    name: str
+    t_s: FloatArray
+    desired_deg: FloatArray
+    measured_deg: FloatArray
+
+    @property
+    def duration_s(self) -> float:
+        """Length of the recording (s)."""
+        return float(self.t_s[-1] - self.t_s[0])
+
+
+def load_recording(path: str | Path) -> Recording:
+    """Read and check a recording CSV.
+
+    Raises
+    ------
+    EndoservoError
+        If the file is missing or unreadable, lacks a required column, holds a value that
+        is not a finite number, has time going backwards, is too short, or commands an
+        angle beyond ±90°. The message names the file, the row or column, and what is valid.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise EndoservoError(f"recording {str(p)!r} does not exist or is not a file")
+    try:
+        with p.open(newline="", encoding="utf-8") as fh:
+            reader = csv.reader(fh)
+            header = [h.strip() for h in next(reader, [])]
+            rows = list(reader)
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise EndoservoError(f"recording {p.name!r} could not be read as CSV: {exc}") from None
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if missing:
+        raise EndoservoError(
+            f"recording {p.name!r} lacks column(s) {missing}; its header is {header}; "
+            f"valid: a header containing {', '.join(REQUIRED_COLUMNS)}"
+        )
+    cols = [header.index(c) for c in REQUIRED_COLUMNS]
+    values = np.empty((len(rows), 3))
+    for r, row in enumerate(rows):
+        if not row or all(not cell.strip() for cell in row):
+            values[r] = np.nan
+            continue
+        for j, c in enumerate(cols):
+            try:
+                values[r, j] = float(row[c])
+            except (IndexError, ValueError):
+                cell = row[c] if c < len(row) else "<missing>"
+                raise EndoservoError(
+                    f"recording {p.name!r}, data row {r + 1}, column {REQUIRED_COLUMNS[j]!r}: "
+                    f"{cell!r} is not a number"
+                ) from None
+    values = values[~np.all(np.isnan(values), axis=1)]
+    if not np.all(np.isfinite(values)):
+        bad = int(np.argwhere(~np.isfinite(values))[0, 0]) + 1
+        raise EndoservoError(
+            f"recording {p.name!r}, data row {bad}: NaN or infinity; values must be finite"
+        )
+    t = values[:, 0]
+    keep = np.concatenate([[True], np.diff(t) != 0.0])
+    values = values[keep]
+    t = values[:, 0]
+    if np.any(np.diff(t) < 0.0):
+        bad = int(np.argmax(np.diff(t) < 0.0)) + 2
+        raise EndoservoError(
+            f"recording {p.name!r}: t_s decreases at distinct sample {bad}; "
+            "valid: non-decreasing time"
+        )
+    if len(t) < MIN_SAMPLES:
+        raise EndoservoError(
+            f"recording {p.name!r} has {len(t)} distinct samples; valid: at least {MIN_SAMPLES}"
+        )
+    if np.any(np.abs(values[:, 1]) > 90.0):
+        raise EndoservoError(
+            f"recording {p.name!r}: desired_deg reaches {np.max(np.abs(values[:, 1])):g}; "
+            "valid: -90 to 90 deg"
+        )
+    return Recording(name=p.name, t_s=t.copy(), desired_deg=values[:, 1].copy(),
+                     measured_deg=values[:, 2].copy())  # fmt: skip
+
+
+def resample_command(recording: Recording, dt_s: float) -> tuple[FloatArray, FloatArray]:
+    """The desired signal, linearly interpolated onto the plant's time grid.
+
+    Returns
+    -------
+    t_s, desired_deg
+        Plant-step times (T,), s, from the recording's first time, and the command (T,),
+        deg, at those times.
+    """
+    t0 = recording.t_s[0]
+    steps = int(np.floor(recording.duration_s / dt_s + 1e-9))
+    t = t0 + dt_s * np.arange(1, steps + 1)
+    return t, np.interp(t, recording.t_s, recording.desired_deg)
+
+
+def sample_at(t_plant_s: FloatArray, values: FloatArray, t_s: FloatArray) -> FloatArray:
+    """Values of a plant-rate signal at the recording's sample times (linear interpolation)."""
+    return np.interp(t_s, t_plant_s, values)

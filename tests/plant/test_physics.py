@@ -1,0 +1,188 @@
+"""The tendon-sheath physics against closed forms and an independent solver."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from endoservo.experiments.metrics import loop_area_deg2, loop_width_deg
+from endoservo.experiments.plant_sweep import run_open_loop
+from endoservo.experiments.trajectories import SineTrajectory
+from endoservo.kinematics import motors_from_joint_deg
+from endoservo.plant import physics
+from endoservo.plant.config import (
+    EncoderConfig,
+    MotorConfig,
+    PlantConfig,
+    TendonSheathParams,
+    total_bend_rad,
+)
+from endoservo.plant.tsm import TendonSheathPlant
+
+CAPSTAN_REL_TOL = 0.01  # the issue's 1 %
+DEAD_ZONE_REL_TOL = 0.03  # discretisation with 48 elements
+DEAD_ZONE_MOTION_DEG = 1e-3  # the joint counts as moving beyond this
+QP_TOL = 1e-6
+
+IDEAL_MOTOR = MotorConfig(counts_per_rev=0, time_constant_s=0.0, max_speed_deg_s=1e4)
+IDEAL_ENCODER = EncoderConfig(counts_per_rev=0)
+
+
+def one_joint(**tendon) -> PlantConfig:
+    base = dict(joint_damping_nmms_per_rad=0.0, sheath_damping_ns_per_mm=0.0)
+    base.update(tendon)
+    return PlantConfig(tendon=TendonSheathParams(**base), motor=IDEAL_MOTOR,
+                       encoder=IDEAL_ENCODER, n_joints=1)  # fmt: skip
+
+
+def ramp(a_deg: float, b_deg: float, steps: int) -> np.ndarray:
+    return np.linspace(a_deg, b_deg, steps)[:, None]
+
+
+def test_active_set_solver_matches_generic_convex_solver():
+    rng = np.random.default_rng(3)
+    m = 9
+    off = -rng.uniform(0.5, 2.0, m - 1)
+    diag = np.abs(np.concatenate([[0.0], off])) + np.abs(np.concatenate([off, [0.0]])) + 0.3
+    g = rng.normal(0.0, 2.0, m)
+    cap = rng.uniform(0.0, 1.5, m)
+    fric = np.ones(m, dtype=np.bool_)
+    fric[4] = False
+    slip = np.zeros(m, dtype=np.int8)
+    delta = np.zeros(m)
+    it = physics.solve_friction_qp(diag, off, g, cap, fric, slip, delta, np.zeros((4, m)))
+    assert it > 0
+    h = np.diag(diag) + np.diag(off, 1) + np.diag(off, -1)
+    c = np.where(fric, cap, 0.0)
+
+    def f(z):  # δ = p − q with p, q ≥ 0 turns the L1 term into a linear one
+        p, q = z[:m], z[m:]
+        d = p - q
+        val = 0.5 * d @ h @ d + g @ d + c @ (p + q)
+        grad = h @ d + g
+        return val, np.concatenate([grad + c, -grad + c])
+
+    bounds = [(0, None)] * m + [(0, None)] * m
+    bounds[m + 4] = (0, 0)  # the free node: δ = p only (no friction to split)
+    bounds[4] = (None, None)
+    ref = minimize(f, np.zeros(2 * m), jac=True, bounds=bounds, method="L-BFGS-B",
+                   options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 10_000})  # fmt: skip
+    np.testing.assert_allclose(delta, ref.x[:m] - ref.x[m:], atol=QP_TOL)
+
+
+@pytest.mark.parametrize("bend_deg", [0.0, 135.0, 360.0])
+def test_full_slip_transmission_is_capstan(bend_deg):
+    cfg = one_joint(friction_coefficient=0.15, routing_bend_deg=90.0, tendon_ea_n=4000.0,
+                    backbone_stiffness_nmm_per_rad=20.0, n_elements=32)  # fmt: skip
+    plant = TendonSheathPlant(cfg, bend_deg)
+    plant.simulate(ramp(0.0, 40.0, 8000))
+    ta = plant.tension_profiles_n()[0, 0]
+    phi = total_bend_rad(cfg.tendon, bend_deg)
+    expected = physics.capstan_transmission(0.15, phi)
+    assert ta[-1] / ta[0] == pytest.approx(expected, rel=CAPSTAN_REL_TOL)
+    # The pulling tendon is slipping along its whole length.
+    assert np.all(plant._slip[0, : cfg.tendon.n_elements - 1] == 1)
+
+
+def test_discrete_capstan_converges_to_exponential():
+    # The docstring's claim: relative error about n·c³/12, c = μΦ/n.
+    mu, phi, n = 0.3, 2 * math.pi, 48
+    c = mu * phi / n
+    exact = physics.capstan_transmission(mu, phi)
+    rel_err = abs(physics.discrete_capstan_transmission(mu, phi, n) / exact - 1.0)
+    assert rel_err == pytest.approx(n * c**3 / 12, rel=0.05)
+
+
+def test_dead_zone_after_reversal_matches_derivation():
+    n_el = 48
+    cfg = one_joint(friction_coefficient=0.2, routing_bend_deg=180.0, tendon_ea_n=30000.0,
+                    backbone_stiffness_nmm_per_rad=0.0, n_elements=n_el)  # fmt: skip
+    t = cfg.tendon
+    plant = TendonSheathPlant(cfg, 90.0)
+    plant.simulate(ramp(0.0, 30.0, 6000))
+    theta_rev = plant.theta_deg[0]
+    prof = plant.tension_profiles_n()[0]
+    phi = total_bend_rad(t, 90.0)
+    # Wire each tendon must travel back before its distal end feels the reversal.
+    need_a = physics.dead_zone_wire_mm(prof[0, -1], t.friction_coefficient, phi,
+                                       t.tendon_length_mm, t.tendon_ea_n)  # fmt: skip
+    need_b = physics.dead_zone_wire_mm(prof[1, -1], t.friction_coefficient, phi,
+                                       t.tendon_length_mm, t.tendon_ea_n)  # fmt: skip
+    back = np.linspace(30.0, 0.0, 30001)
+    qa, qb = motors_from_joint_deg(back, cfg.kinematics)
+    travel_a = np.abs(qa - qa[0]) / cfg.kinematics.motor_deg_per_mm
+    travel_b = np.abs(qb - qb[0]) / cfg.kinematics.motor_deg_per_mm
+    # The joint moves as soon as either tendon's slip front reaches the joint.
+    predicted_deg = 30.0 - max(
+        back[np.argmax(travel_a >= need_a)], back[np.argmax(travel_b >= need_b)]
+    )
+    out = plant.simulate(back[:, None]).theta_deg[:, 0]
+    moved = np.argmax(np.abs(out - theta_rev) > DEAD_ZONE_MOTION_DEG)
+    measured_deg = 30.0 - back[moved]
+    assert measured_deg > 1.0  # a real dead zone, not a first-step artefact
+    assert measured_deg == pytest.approx(predicted_deg, rel=DEAD_ZONE_REL_TOL)
+
+
+def test_no_friction_no_hysteresis():
+    cfg = one_joint(
+        friction_coefficient=0.0, tendon_ea_n=6000.0, backbone_stiffness_nmm_per_rad=4.0
+    )
+    traj = SineTrajectory(amplitude_deg=(40.0,), offset_deg=(0.0,), phase_deg=(0.0,), periods=3)
+    run = run_open_loop(cfg, 270.0, traj)
+    d, a, m = run.theta_d_deg[:, 0], run.theta_deg[:, 0], run.evaluated
+    assert loop_width_deg(d, a, m) < 0.05
+    assert loop_area_deg2(d, a, m) < 1.0
+
+
+def test_no_friction_stiff_wires_follow_kinematics_within_encoder_resolution():
+    cfg = dataclasses.replace(
+        one_joint(friction_coefficient=0.0, tendon_ea_n=2e6, backbone_stiffness_nmm_per_rad=4.0),
+        motor=MotorConfig(),
+        encoder=EncoderConfig(),
+    )
+    traj = SineTrajectory(amplitude_deg=(50.0,), offset_deg=(0.0,), phase_deg=(0.0,), periods=3)
+    run = run_open_loop(cfg, 180.0, traj)
+    err = np.abs(run.theta_d_deg - run.theta_deg)[run.evaluated]
+    assert err.max() < cfg.encoder.resolution_deg
+
+
+def test_loop_area_grows_monotonically_with_bend():
+    from endoservo.plant.profiles import load_profile
+
+    cfg = load_profile("paper").plant
+    traj = SineTrajectory(periods=3)
+    areas = []
+    for bend in [0.0, 45.0, 90.0, 135.0, 180.0, 270.0, 360.0]:
+        run = run_open_loop(cfg, bend, traj)
+        areas.append([loop_area_deg2(run.theta_d_deg[:, j], run.theta_deg[:, j], run.evaluated)
+                      for j in range(2)])  # fmt: skip
+    areas = np.array(areas)
+    assert np.all(np.diff(areas, axis=0) > 0), areas
+
+
+def test_deterministic_and_resettable():
+    cfg = PlantConfig()
+    cmd = SineTrajectory(periods=2).sample(cfg.dt_s)[1][:3000]
+    p1, p2 = TendonSheathPlant(cfg, 90.0), TendonSheathPlant(cfg, 90.0)
+    a = p1.simulate(cmd).theta_deg
+    np.testing.assert_array_equal(a, p2.simulate(cmd).theta_deg)
+    p1.reset()
+    np.testing.assert_array_equal(a, p1.simulate(cmd).theta_deg)
+
+
+def test_step_equals_simulate():
+    cfg = PlantConfig()
+    cmd = SineTrajectory(periods=2).sample(cfg.dt_s)[1][:500]
+    whole = TendonSheathPlant(cfg, 45.0).simulate(cmd)
+    p = TendonSheathPlant(cfg, 45.0)
+    steps = np.array([p.step(c).theta_deg for c in cmd])
+    np.testing.assert_allclose(steps, whole.theta_deg, atol=1e-12)
+    assert p.solver_stats["fallbacks"] == 0
+
+
+def test_encoder_quantises_to_400_counts():
+    enc = EncoderConfig()
+    assert enc.resolution_deg == pytest.approx(0.9)
+    np.testing.assert_allclose(enc.quantise_deg([0.44, 0.46, -1.36]), [0.0, 0.9, -1.8])
