@@ -23,7 +23,8 @@ millimetre of wire), are commanded to
 
 .. math::
 
-    q_a = q_{a0} - K\\,\\Delta L_a(\\theta), \\quad q_b = q_{b0} - K\\,\\Delta L_b(\\theta) \\quad (5, 6)
+    q_a = q_{a0} - K\\,\\Delta L_a(\\theta), \\quad
+    q_b = q_{b0} - K\\,\\Delta L_b(\\theta) \\quad (5, 6)
 
 A positive motor displacement therefore *takes in* wire. Note that ΔL_a + ΔL_b =
 4(R − B)(1 − cos(θ/2)) ≠ 0: the pair is coupled, which is why both motors are needed.

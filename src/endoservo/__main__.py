@@ -1,0 +1,5 @@
+"""``python -m endoservo``: the same as the ``endoservo`` command."""
+
+from endoservo.cli import main
+
+main()

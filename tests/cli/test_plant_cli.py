@@ -1,0 +1,101 @@
+"""The plant commands as a user runs them: output files, fixed JSON keys, clear errors."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from endoservo.cli import app
+from endoservo.plant.fit import simulate_recording
+from endoservo.plant.profiles import load_profile
+from endoservo.plant.recordings import Recording
+
+ROW_KEYS = {"bend_deg", "joint", "hysteresis_size_deg", "rmse_deg"}
+runner = CliRunner()
+
+
+def invoke(*args: str):
+    result = runner.invoke(app, list(args), catch_exceptions=False)
+    assert result.exit_code == 0, result.output
+    return result
+
+
+def test_sweep_json_rows(tmp_path):
+    out = tmp_path / "sweep.json"
+    invoke("plant", "sweep", "--bend-deg", "0", "--bend-deg", "135", "--json", str(out))
+    rows = json.loads(out.read_text())
+    assert [(r["bend_deg"], r["joint"]) for r in rows] == [(0, 1), (0, 2), (135, 1), (135, 2)]
+    assert all(ROW_KEYS <= set(r) for r in rows)
+    assert rows[2]["hysteresis_size_deg"] > rows[0]["hysteresis_size_deg"]
+
+
+def bench_csv(tmp_path, bend: float, name: str) -> str:
+    cfg = load_profile("recorded").plant
+    t = 0.025 * np.arange(1, 121)
+    desired = 45.0 * np.sin(2 * np.pi * 0.4 * t)
+    measured = simulate_recording(cfg, Recording(name, t, desired, desired), bend)
+    lines = ["t_s,desired_deg,desired_vel_deg_s,measured_deg"]
+    for ti, d, m in zip(t, desired, measured, strict=True):
+        lines += [f"{ti:.3f},{d:.6f},0,{m:.6f}"] * 3  # the bench logger's repeats
+    path = tmp_path / name
+    path.write_text("\n".join(lines) + "\n")
+    return str(path)
+
+
+def test_predict_reproduces_a_recording_of_the_same_profile(tmp_path):
+    rec = bench_csv(tmp_path, 90.0, "bend_090.csv")
+    out = tmp_path / "pred.json"
+    invoke("plant", "predict", rec, "--profile", "recorded", "--bend-deg", "90", "--json", str(out))
+    (row,) = json.loads(out.read_text())
+    assert ROW_KEYS | {"recording"} <= set(row)
+    assert row["recording"] == "bend_090.csv" and row["joint"] == 1
+    assert row["rmse_deg"] < 0.05
+
+
+def test_fit_writes_a_loadable_profile(tmp_path):
+    recs = [bench_csv(tmp_path, b, f"b{b:.0f}.csv") for b in (0.0, 180.0)]
+    prof, rows = tmp_path / "mine.json", tmp_path / "rows.json"
+    invoke("plant", "fit", *recs, "--bend-deg", "0", "--bend-deg", "180", "--profile",
+           "recorded", "--global-samples", "0", "--local-starts", "1", "--max-evaluations",
+           "3", "--no-bouc-wen", "--out", str(prof), "--json", str(rows))  # fmt: skip
+    assert load_profile(prof).plant.n_joints == 2
+    data = json.loads(rows.read_text())
+    assert {r["recording"] for r in data} == {"b0.csv", "b180.csv"}
+    assert all(r["rmse_deg"] < 0.05 for r in data)  # started at the truth
+
+
+def test_loop_writes_one_plot_per_bend(tmp_path):
+    invoke("plant", "loop", "--bend-deg", "0", "--bend-deg", "270", "--out", str(tmp_path))
+    assert sorted(p.name for p in tmp_path.glob("*.png")) == [
+        "loop_bend_000.png",
+        "loop_bend_270.png",
+    ]
+
+
+def test_bench_plant_json_keys(tmp_path):
+    out = tmp_path / "b.json"
+    invoke("bench", "plant", "--repeats", "3", "--json", str(out))
+    figures = json.loads(out.read_text())
+    assert figures["ms_per_sim_second"] > 0
+    assert figures["sim_seconds_per_wall_second"] == pytest.approx(
+        1e3 / figures["ms_per_sim_second"]
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["plant", "sweep", "--profile", "nope"], "profile='nope' is unknown"),
+        (["plant", "sweep", "--bend-deg", "-20"], "sheath_bend_deg=-20.0 deg is out of range"),
+    ],
+)
+def test_user_errors_are_one_line_not_tracebacks(args, match):
+    proc = subprocess.run(
+        [sys.executable, "-m", "endoservo", *args], capture_output=True, text=True
+    )
+    assert proc.returncode == 2
+    assert match in proc.stderr.replace("\n", " ")
+    assert "Traceback" not in proc.stderr

@@ -1,0 +1,94 @@
+"""Identification recovers known parameters; Bouc–Wen against its small-signal closed form."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from endoservo.errors import EndoservoError
+from endoservo.plant.boucwen import BoucWenParams, BoucWenPlant, bouc_wen_response
+from endoservo.plant.config import PlantConfig, TendonSheathParams
+from endoservo.plant.fit import fit_bouc_wen, fit_physics, simulate_recording
+from endoservo.plant.recordings import Recording
+from endoservo.plant.tsm import Plant, TendonSheathPlant
+
+RECOVERY_REL_TOL = 0.05
+
+
+def synthetic_recording(cfg: PlantConfig, bend: float, name: str) -> Recording:
+    t = 0.025 * np.arange(1, 161)  # 4 s at 40 Hz, like the bench logger
+    desired = 40.0 * np.sin(2 * np.pi * 0.5 * t)
+    stub = Recording(name, t, desired, np.zeros_like(t))
+    return Recording(name, t, desired, simulate_recording(cfg, stub, bend))
+
+
+def test_fit_recovers_shared_parameters_from_two_bends():
+    truth = PlantConfig(
+        tendon=TendonSheathParams(
+            friction_coefficient=0.3, routing_bend_deg=120.0, tendon_ea_n=8000.0, n_elements=12
+        ),
+        n_joints=1,
+    )
+    recs = [synthetic_recording(truth, b, f"b{b:.0f}") for b in (0.0, 180.0)]
+    start = dataclasses.replace(
+        truth,
+        tendon=dataclasses.replace(truth.tendon, friction_coefficient=0.15, routing_bend_deg=60.0),
+    )
+    result = fit_physics(
+        recs,
+        [0.0, 180.0],
+        start,
+        parameters=("friction_coefficient", "routing_bend_deg"),
+        global_samples=0,
+        local_starts=1,
+    )
+    assert result.config.tendon.friction_coefficient == pytest.approx(0.3, rel=RECOVERY_REL_TOL)
+    assert result.config.tendon.routing_bend_deg == pytest.approx(120.0, rel=RECOVERY_REL_TOL)
+    assert max(f.rmse_deg for f in result.fits) < 0.2
+
+
+def test_fit_input_errors():
+    rec = Recording("r", np.arange(10.0), np.zeros(10), np.zeros(10))
+    with pytest.raises(EndoservoError, match="one bend per recording"):
+        fit_physics([rec], [0.0, 90.0])
+    with pytest.raises(EndoservoError, match=r"parameters=\['mu'\] invalid"):
+        fit_physics([rec], [0.0], parameters=("mu",))
+    with pytest.raises(EndoservoError, match="bend_deg=-5"):
+        fit_physics([rec], [-5.0])
+
+
+def test_bouc_wen_small_signal_gain():
+    # Far from saturation |h|^n ≈ 0, so h ≈ A·θ_d and θ_out ≈ (α − β_s·A)·θ_d.
+    p = BoucWenParams()
+    th = np.linspace(0.0, 0.5, 200)
+    out, h = bouc_wen_response(th, p)
+    np.testing.assert_allclose(h, p.a * th, rtol=1e-3)
+    np.testing.assert_allclose(out[1:], (p.alpha - p.beta_s * p.a) * th[1:], rtol=1e-3)
+
+
+def test_bouc_wen_saturates_where_derivative_vanishes():
+    # Loading with h > 0: dh/dθ = A − (β + γ)h^n = 0 at h* = (A/(β+γ))^(1/n).
+    p = BoucWenParams()
+    _, h = bouc_wen_response(np.linspace(0.0, 60.0, 6000), p)
+    assert h[-1] == pytest.approx((p.a / (p.beta + p.gamma)) ** (1 / p.n), rel=1e-3)
+
+
+def test_bouc_wen_plant_protocol_and_step_equals_simulate():
+    cmd = np.stack([np.linspace(0, 30, 300), np.linspace(0, -20, 300)], axis=1)
+    a = BoucWenPlant()
+    assert isinstance(a, Plant) and isinstance(TendonSheathPlant(PlantConfig()), Plant)
+    whole = a.simulate(cmd).theta_deg
+    b = BoucWenPlant()
+    steps = np.array([b.step(c).theta_deg for c in cmd])
+    np.testing.assert_allclose(steps, whole, atol=1e-10)
+
+
+def test_bouc_wen_fit_recovers_its_own_output():
+    truth = BoucWenParams(a=0.05, beta=0.03, gamma=0.02, n=1.5, alpha=1.0, beta_s=10.0)
+    t = 0.025 * np.arange(1, 241)
+    desired = 50.0 * np.sin(2 * np.pi * 0.25 * t)
+    th = np.interp(np.arange(0.001, t[-1], 0.001), t, desired)
+    out, _ = bouc_wen_response(th, truth)
+    measured = np.interp(t, np.arange(0.001, t[-1], 0.001), out)
+    fit = fit_bouc_wen(Recording("bw", t, desired, measured), 0.0)
+    assert fit.fit.rmse_deg < 0.5

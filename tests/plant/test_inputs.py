@@ -1,0 +1,119 @@
+"""Bad input gets a clear error naming the parameter, the value and what is valid."""
+
+import json
+
+import numpy as np
+import pytest
+
+from endoservo.errors import EndoservoError
+from endoservo.plant.config import PlantConfig, TendonSheathParams, plant_config_from_dict
+from endoservo.plant.profiles import load_profile
+from endoservo.plant.recordings import load_recording
+from endoservo.plant.tsm import TendonSheathPlant
+
+
+@pytest.mark.parametrize("bend", [-10.0, 800.0, float("nan"), float("inf")])
+def test_bad_bend_rejected(bend):
+    with pytest.raises(EndoservoError, match=r"sheath_bend_deg=.* (out of range|not finite)"):
+        TendonSheathPlant(PlantConfig(), bend)
+
+
+@pytest.mark.parametrize("bend", [45.0, 135.0, 360.0])
+def test_continuous_bends_accepted(bend):
+    plant = TendonSheathPlant(PlantConfig(), bend)
+    plant.simulate(np.zeros((10, 2)))
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("friction_coefficient", -0.1, r"friction_coefficient=-0.1 is out of range; valid: 0 to 2"),
+        ("tendon_ea_n", float("nan"), r"tendon_ea_n=nan is not finite"),
+        ("pretension_n", 0.0, r"pretension_n=0.0 is out of range; valid: a finite value > 0"),
+        ("backbone_stiffness_nmm_per_rad", -1.0, r"backbone_stiffness_nmm_per_rad=-1.0"),
+        ("n_elements", 1, r"n_elements=1 is out of range"),
+        ("routing_bend_deg", float("inf"), r"routing_bend_deg=inf is not finite"),
+    ],
+)
+def test_bad_physical_parameters_rejected(field, value, match):
+    with pytest.raises(EndoservoError, match=match):
+        TendonSheathParams(**{field: value})
+
+
+def test_bad_commands_rejected():
+    plant = TendonSheathPlant(PlantConfig(), 0.0)
+    with pytest.raises(EndoservoError, match="NaN or infinity"):
+        plant.step(np.array([np.nan, 0.0]))
+    with pytest.raises(EndoservoError, match=r"theta_cmd_deg=95 is out of range; valid: -90 to 90"):
+        plant.step(np.array([95.0, 0.0]))
+    with pytest.raises(EndoservoError, match=r"expected \(J,\) with J=2"):
+        plant.step(np.array([1.0, 2.0, 3.0]))
+
+
+def test_unknown_profile_rejected():
+    with pytest.raises(EndoservoError, match=r"profile='nope' is unknown; valid: paper, recorded"):
+        load_profile("nope")
+
+
+def test_corrupt_profile_file_rejected(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(EndoservoError, match="is not valid JSON"):
+        load_profile(bad)
+    bad.write_text(json.dumps({"plant": {"tendon": {"mu": 1}}}))
+    with pytest.raises(EndoservoError, match=r"unknown keys \['mu'\]"):
+        load_profile(bad)
+
+
+def test_config_round_trip():
+    from endoservo.plant.config import config_to_dict
+
+    cfg = load_profile("recorded").plant
+    assert plant_config_from_dict(config_to_dict(cfg)) == cfg
+
+
+def write(tmp_path, text, name="rec.csv"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+GOOD_ROWS = "".join(f"{0.025 * i:.3f},{i:.1f},{0.5 * i:.2f}\n" for i in range(12))
+
+
+def test_recording_minimal_format_and_dedup(tmp_path):
+    dup = "t_s,desired_deg,desired_vel_deg_s,measured_deg,aux_1\n" + "".join(
+        f"{0.025 * i:.3f},{i:.1f},0,{0.5 * i:.2f},1\n" * 4 for i in range(12)
+    )
+    rec = load_recording(write(tmp_path, dup))
+    assert len(rec.t_s) == 12
+    np.testing.assert_allclose(rec.measured_deg, 0.5 * np.arange(12))
+    rec2 = load_recording(write(tmp_path, "t_s,desired_deg,measured_deg\n" + GOOD_ROWS, "b.csv"))
+    np.testing.assert_allclose(rec2.desired_deg, np.arange(12.0))
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("t_s,desired_deg\n0,1\n", r"lacks column\(s\) \['measured_deg'\]"),
+        (
+            "t_s,desired_deg,measured_deg\n0,abc,1\n",
+            r"data row 1, column 'desired_deg': 'abc' is not a number",
+        ),
+        ("t_s,desired_deg,measured_deg\n0,1,nan\n", r"NaN or infinity"),
+        ("t_s,desired_deg,measured_deg\n0,1,1\n1,1,1\n0.5,1,1\n", r"t_s decreases"),
+        ("t_s,desired_deg,measured_deg\n0,1,1\n", r"valid: at least 10"),
+        (
+            "t_s,desired_deg,measured_deg\n" + GOOD_ROWS.replace("11.0,", "120.0,"),
+            r"desired_deg reaches 120",
+        ),
+    ],
+)  # fmt: skip
+def test_malformed_recordings_rejected(tmp_path, text, match):
+    with pytest.raises(EndoservoError, match=match):
+        load_recording(write(tmp_path, text))
+
+
+def test_missing_recording_rejected(tmp_path):
+    with pytest.raises(EndoservoError, match="does not exist"):
+        load_recording(tmp_path / "nope.csv")
