@@ -14,7 +14,7 @@ from rich.console import Console
 
 from endoservo.errors import EndoservoError
 
-from . import bench, plant, render, run
+from . import bench, experiment, plant, pose, render, run
 
 app = typer.Typer(
     name="endoservo",
@@ -25,8 +25,12 @@ app = typer.Typer(
 )
 app.add_typer(plant.app, name="plant")
 app.add_typer(bench.app, name="bench")
+app.add_typer(pose.dataset_app, name="dataset")
+app.add_typer(pose.evaluate_app, name="evaluate")
+app.command("estimate")(pose.estimate)
 app.command("render")(render.render)
 app.command("run")(run.run)
+app.command("experiment")(experiment.experiment)
 
 err_console = Console(stderr=True)
 

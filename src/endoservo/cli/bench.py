@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
+from . import pose
 from ._common import console, maybe_write_json
 
 app = typer.Typer(help="Benchmarks: they print medians and ratios measured in one process.")
@@ -47,4 +48,37 @@ def bench_render(
 
     figures = run_render_benchmark(repeats=repeats)
     _print("render: p50 / p99 per frame", figures)
+    maybe_write_json(json_path, figures)
+
+
+app.command("pose")(pose.bench_pose)
+
+
+@app.command("loop")
+def bench_loop(
+    preset: Annotated[str, typer.Option(help="Preset whose model is used.")] = "default",
+    model: Annotated[Path | None, typer.Option(help="Estimator directory.")] = None,
+    duration_s: Annotated[
+        float, typer.Option(help="Simulated seconds of the reference sine.")
+    ] = 10.0,
+    json_path: JsonOpt = None,
+) -> None:
+    """Real-time factor of a vision-pid trial, rendering and estimation included (target >= 5)."""
+    import torch
+
+    from endoservo.control.bench import run_loop_benchmark
+    from endoservo.experiments.closed_loop import SimulatedCamera
+    from endoservo.plant.profiles import load_profile
+    from endoservo.plant.tsm import TendonSheathPlant
+    from endoservo.scene import EndoscopeRenderer, SceneConfig
+
+    torch.set_num_threads(1)
+    est, _ = pose.load_estimator(model, preset)
+    plant = TendonSheathPlant(load_profile("paper").plant, 180.0)
+    renderer = EndoscopeRenderer(SceneConfig(), background="colon", seed=0)
+    figures = run_loop_benchmark(
+        plant, SimulatedCamera(renderer, plant), est, duration_s=duration_s
+    )
+    renderer.close()
+    _print("closed loop with vision (render + estimate + plant + compensator)", figures)
     maybe_write_json(json_path, figures)

@@ -1,30 +1,54 @@
-"""``endoservo run``: the main job.
+"""``endoservo run``: the main job, from nothing to ``results.json`` and ``report.md``.
 
-Until the pose estimator and the closed loop land, the main job is the open-loop plant
-sweep on the chosen profile (the uncompensated half of Table II) with loop plots, plus a
-rendered CAD/endoscope sample, written to a run directory with ``results.json``.
+1. build or reuse the cached database and the four networks of the preset;
+2. evaluate the segmentation and the pose estimator (Fig. 7);
+3. run Table II: the four sheath configurations × trials × every compensator;
+4. write ``DIR/results.json``, ``DIR/report.md``, the figures, the time series and the
+   exact config.
+
+An identical second run (same preset, profile, options and endoservo version) reuses the
+whole cached run directory.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
+import shutil
 import time
 from pathlib import Path
 from typing import Annotated
 
+import numpy as np
 import typer
 
 from endoservo import __version__
 from endoservo.errors import check_choice
-from endoservo.io import write_json_atomic
-from endoservo.plant.config import config_to_dict
+from endoservo.io import write_json_atomic, write_text_atomic
 from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile
 
 from ._common import console, rows_table
 
 PRESETS = ("quick", "default", "paper")
-#: Periods of the reference sine per preset (the paper uses 7).
-PERIODS = {"quick": 3, "default": 7, "paper": 7}
-BENDS_DEG = (0.0, 90.0, 180.0, 270.0)
+#: Per preset: sheath bends, trials per vision cell, reference-sine periods, backgrounds.
+LOOP = {
+    "quick": {"bends": (0.0, 180.0), "trials": 1, "periods": 2, "background": "colon"},
+    "default": {
+        "bends": (0.0, 90.0, 180.0, 270.0),
+        "trials": 2,
+        "periods": 7,
+        "background": "colon",
+    },
+    "paper": {"bends": (0.0, 90.0, 180.0, 270.0), "trials": 7, "periods": 7, "background": "colon"},
+}
+COMPENSATOR_ORDER = ("none", "vision-pid", "encoder-pid-30hz", "encoder-pid-1khz", "model-ff")
+
+
+def _write_csv(path: Path, columns: dict[str, np.ndarray], every: int = 10) -> None:
+    names = list(columns)
+    data = np.column_stack([columns[n] for n in names])[::every]
+    lines = [",".join(names)] + [",".join(f"{v:.5g}" for v in row) for row in data]
+    write_text_atomic(path, "\n".join(lines) + "\n")
 
 
 def run(
@@ -34,48 +58,134 @@ def run(
         str, typer.Option(help="Plant profile name or JSON path.")
     ] = DEFAULT_PROFILE,
 ) -> None:
-    """Run the main job: open-loop sweep, loop plots and a rendered sample, into OUT."""
-    import cv2
+    """Run the main job: pose model, Fig. 7, Table II and Fig. 8, into OUT."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from endoservo.experiments.plant_sweep import metrics_rows, run_open_loop
-    from endoservo.experiments.trajectories import reference_sine
-    from endoservo.io import write_bytes_atomic
-    from endoservo.plots.loops import plot_open_loop
-    from endoservo.scene import CadRenderer, EndoscopeRenderer, SceneConfig
+    from endoservo.experiments.closed_loop import ClosedLoopConfig
+    from endoservo.experiments.pose_eval import evaluate_segmentation
+    from endoservo.experiments.presets import cache_root, ensure_model, get_preset, preset_summary
+    from endoservo.experiments.table2 import rmse_reduction, run_table2
+    from endoservo.experiments.trajectories import SineTrajectory
+    from endoservo.plant.config import config_to_dict
+    from endoservo.plots.fig8 import plot_fig8
+    from endoservo.report import write_report
+    from endoservo.scene import BUILTIN_BACKGROUNDS
+
+    from .pose import run_pose_evaluation
 
     check_choice("preset", preset, PRESETS)
-    prof = load_profile(profile)
     start = time.perf_counter()
-    traj = reference_sine(prof.plant.n_joints, periods=PERIODS[preset])
-    rows = []
-    figures = {}
-    for bend in BENDS_DEG:
-        r = run_open_loop(prof.plant, bend, traj)
-        rows.extend(metrics_rows(r))
-        figures[f"loop_bend_{bend:03.0f}"] = plot_open_loop(
-            r, out / f"loop_bend_{bend:03.0f}.png", prof.name
-        ).name
-    console.print(rows_table(f"open loop (no compensation), profile {prof.name!r}", rows,
-                             ["bend_deg", "joint", "hysteresis_size_deg", "rmse_deg"]))  # fmt: skip
-    scene = SceneConfig()
-    cad = CadRenderer(scene).render(20.0, -10.0, size=(100, 100))
-    frame = EndoscopeRenderer(scene, background="colon", seed=0).render(20.0, -10.0)
-    for name, img in (
-        ("sample_cad.png", cad.astype("uint8") * 255),
-        ("sample_endoscope.png", cv2.cvtColor(frame.image, cv2.COLOR_RGB2BGR)),
-    ):
-        _, buf = cv2.imencode(".png", img)
-        write_bytes_atomic(out / name, buf.tobytes())
-        figures[name.removesuffix(".png")] = name
+    pose_preset = get_preset(preset)
+    prof = load_profile(profile)
+    loop = LOOP[preset]
+    base = ClosedLoopConfig()
+    traj = SineTrajectory(periods=loop["periods"])
+    config = {
+        "version": __version__,
+        "preset": preset_summary(pose_preset),
+        "profile": prof.to_dict(),
+        "loop": loop,
+        "closed_loop": config_to_dict(base),
+        "trajectory": config_to_dict(traj),
+    }
+    key = hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()
+    cached = cache_root() / "runs" / key[:16]
+    if (cached / "results.json").is_file():
+        shutil.copytree(cached, out, dirs_exist_ok=True)
+        results = json.loads((out / "results.json").read_text())
+        results["cached"] = True
+        console.print(f"identical run found in the cache ({cached}); copied to {out}")
+        _print_summary(results)
+        write_json_atomic(
+            out / "results.json", {**results, "wall_time_s": time.perf_counter() - start}
+        )
+        return
+
+    est, model_path = ensure_model(pose_preset)[:2]
+    console.print(f"model: {model_path}")
+    work = cached.with_name(cached.name + ".partial")
+    shutil.rmtree(work, ignore_errors=True)
+    work.mkdir(parents=True)
+    console.print("[bold]Fig. 7: pose estimation[/]")
+    pose_rows, _, figures = run_pose_evaluation(est, preset, list(BUILTIN_BACKGROUNDS), work)
+    seg_rows = evaluate_segmentation(
+        BUILTIN_BACKGROUNDS, pose_preset.segmentation_step_deg, pose_preset.database.segmentation
+    )
+    console.print("[bold]Table II: closed loop[/]")
+    with Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    ) as bar:
+        task = bar.add_task("trials", total=None)
+        table = run_table2(
+            prof.plant,
+            loop["bends"],
+            COMPENSATOR_ORDER,
+            loop["trials"],
+            base,
+            traj,
+            estimator=est,
+            background=loop["background"],
+            on_trial=lambda label: bar.update(task, description=label, advance=1),
+        )
+    figures["fig8"] = plot_fig8(table.examples, loop["bends"], traj, work / "fig8.png").name
+    for (bend, comp), res in table.examples.items():
+        _write_csv(work / f"timeseries_{comp}_{bend:03.0f}.csv", res.columns())
+    vision = [r for (_, c), r in table.examples.items() if c == "vision-pid"]
+    lat = np.concatenate([r.estimate_ms[~r.dropped] for r in vision]) if vision else np.zeros(0)
     results = {
         "version": __version__,
         "preset": preset,
         "profile": prof.name,
-        "open_loop": rows,
+        "model": str(model_path),
+        "trials": loop["trials"],
+        "table2": table.rows,
+        "table2_trials": table.trial_rows,
+        "rmse_reduction": rmse_reduction(table.rows),
+        "pose": pose_rows,
+        "segmentation": seg_rows,
+        "latency_ms": {
+            "p50": float(np.percentile(lat, 50)) if lat.size else None,
+            "p99": float(np.percentile(lat, 99)) if lat.size else None,
+        },
         "figures": figures,
         "wall_time_s": time.perf_counter() - start,
     }
-    write_json_atomic(out / "config.json", {"preset": preset, "profile": prof.to_dict(),
-                                            "trajectory": config_to_dict(traj)})  # fmt: skip
-    write_json_atomic(out / "results.json", results)
-    console.print(f"wrote {out / 'results.json'} in {results['wall_time_s']:.1f} s")
+    write_json_atomic(work / "config.json", config)
+    write_json_atomic(work / "results.json", results)
+    write_report(results, work)
+    shutil.rmtree(cached, ignore_errors=True)
+    work.rename(cached)
+    shutil.copytree(cached, out, dirs_exist_ok=True)
+    _print_summary(results)
+    console.print(
+        f"wrote {out / 'results.json'} and {out / 'report.md'} "
+        f"in {results['wall_time_s'] / 60:.1f} min"
+    )
+
+
+def _print_summary(results: dict) -> None:
+    rows = sorted(results["table2"], key=lambda r: (r["compensator"], r["sheath_deg"], r["joint"]))
+    console.print(
+        rows_table(
+            "Table II (ours)",
+            rows,
+            [
+                "sheath_deg",
+                "compensator",
+                "joint",
+                "hysteresis_size_deg",
+                "rmse_deg",
+                "paper_hysteresis_size_deg",
+                "paper_rmse_deg",
+            ],
+        )
+    )
+    console.print(
+        rows_table(
+            "pose RMSE (Fig. 7)", results["pose"], ["case", "background", "joint", "rmse_deg"]
+        )
+    )

@@ -1,0 +1,131 @@
+"""``endoservo experiment``: one closed-loop trial, with its time series and loop plot."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from endoservo.errors import check_choice
+from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile
+
+from ._common import console, maybe_write_json, rows_table
+
+#: Seconds discarded at the start of a teleoperation or CSV trajectory (one reference period).
+DISCARD_S = 5.0
+#: Duration of the built-in teleoperation trajectory, s.
+TELEOP_DURATION_S = 35.0
+
+
+def experiment(
+    sheath_deg: Annotated[float, typer.Option("--sheath-deg", help="Extra sheath bend, deg.")],
+    compensator: Annotated[
+        str, typer.Option(help="none, vision-pid, encoder-pid-30hz, encoder-pid-1khz or model-ff.")
+    ],
+    trajectory: Annotated[
+        str, typer.Option(help="sine, teleop, or a CSV t_s,theta1_deg,theta2_deg.")
+    ] = "sine",
+    background: Annotated[str, typer.Option(help="Background name or image path.")] = "colon",
+    profile: Annotated[
+        str, typer.Option(help="Plant profile name or JSON path.")
+    ] = DEFAULT_PROFILE,
+    seed: Annotated[
+        int, typer.Option(help="Seeds the teleoperation trajectory and the camera.")
+    ] = 0,
+    model: Annotated[Path | None, typer.Option(help="Estimator directory.")] = None,
+    preset: Annotated[
+        str, typer.Option(help="Preset whose model is used without --model.")
+    ] = "default",
+    out: Annotated[Path, typer.Option(help="Output directory.")] = Path("runs/experiment"),
+    json_path: Annotated[Path | None, typer.Option("--json", help="Also write JSON here.")] = None,
+) -> None:
+    """Run one closed-loop trial and report hysteresis size, RMSE and estimation quality."""
+    import dataclasses
+
+    from endoservo.experiments.closed_loop import (
+        COMPENSATORS,
+        VISION_COMPENSATORS,
+        ClosedLoopConfig,
+        closed_loop_metrics,
+        evaluation_mask,
+        sine_evaluation_mask,
+    )
+    from endoservo.experiments.master import load_master_csv, teleop_trajectory
+    from endoservo.experiments.table2 import run_trial
+    from endoservo.experiments.trajectories import SineTrajectory
+    from endoservo.plant.config import check_sheath_bend_deg
+    from endoservo.plots.fig8 import plot_fig8
+
+    from .pose import load_estimator
+    from .run import _write_csv
+
+    check_choice("compensator", compensator, COMPENSATORS)
+    check_sheath_bend_deg(sheath_deg, "sheath_deg")
+    prof = load_profile(profile)
+    dt = prof.plant.dt_s
+    sine = SineTrajectory()
+    if trajectory == "sine":
+        traj = sine
+    elif trajectory == "teleop":
+        traj = teleop_trajectory(TELEOP_DURATION_S, dt, seed)
+    else:
+        traj = load_master_csv(Path(trajectory), dt)
+    estimator = None
+    if compensator in VISION_COMPENSATORS:
+        estimator, _ = load_estimator(model, preset)
+    cfg = dataclasses.replace(
+        ClosedLoopConfig(), compensator=compensator, seed=seed, observe_vision=False
+    )
+    res = run_trial(
+        prof.plant, sheath_deg, cfg, traj, estimator=estimator, background=background, trial=seed
+    )
+    mask = (
+        sine_evaluation_mask(res.t_s, sine)
+        if trajectory == "sine"
+        else evaluation_mask(res.t_s, min(DISCARD_S, 0.2 * res.t_s[-1]))
+    )
+    rows = closed_loop_metrics(res, mask)
+    console.print(
+        rows_table(
+            f"{compensator} at {sheath_deg:g}°, {trajectory}, {res.realtime_factor:.1f}× real time",
+            rows,
+            [
+                "joint",
+                "hysteresis_size_deg",
+                "rmse_deg",
+                "estimation_rmse_deg",
+                "latency_ms_p50",
+                "latency_ms_p99",
+            ],
+        )
+    )
+    csv = out / f"timeseries_{compensator}_{sheath_deg:03.0f}.csv"
+    cols = res.columns()
+    for j in range(res.motor_deg.shape[1]):
+        cols[f"motor{j + 1}a_deg"] = res.motor_deg[:, j, 0]
+        cols[f"motor{j + 1}b_deg"] = res.motor_deg[:, j, 1]
+    _write_csv(csv, cols, every=1)
+    loop_traj = sine if trajectory == "sine" else dataclasses.replace(sine, periods=2)
+    fig = plot_fig8(
+        {(float(sheath_deg), compensator): res},
+        [sheath_deg],
+        loop_traj,
+        out / f"loop_{compensator}_{sheath_deg:03.0f}.png",
+        [compensator],
+    )
+    console.print(f"wrote {csv} and {fig}")
+    maybe_write_json(
+        json_path,
+        {
+            "sheath_deg": float(sheath_deg),
+            "compensator": compensator,
+            "joints": [
+                {
+                    k: r[k]
+                    for k in ("joint", "hysteresis_size_deg", "rmse_deg", "estimation_rmse_deg")
+                }
+                for r in rows
+            ],
+        },
+    )

@@ -1,0 +1,240 @@
+"""Pose-estimation commands: ``dataset build``, ``estimate``, ``evaluate`` and ``bench pose``."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+from endoservo.errors import EndoservoError
+from endoservo.scene import BUILTIN_BACKGROUNDS
+
+from ._common import console, maybe_write_json, rows_table
+
+dataset_app = typer.Typer(help="The X^b / X^r database of paper Table I.")
+evaluate_app = typer.Typer(help="Evaluate the segmentation (IoU) and the pose estimator (Fig. 7).")
+
+PresetOpt = Annotated[str, typer.Option("--preset", help="quick, default or paper.")]
+ModelOpt = Annotated[
+    Path | None, typer.Option("--model", help="Estimator directory (default: the preset's).")
+]
+JsonOpt = Annotated[
+    Path | None, typer.Option("--json", help="Also write the rows to this JSON file.")
+]
+BackgroundOpt = Annotated[
+    list[str] | None,
+    typer.Option("--background", help="Background name or image path; repeat. Default: built-ins."),
+]
+
+
+def load_estimator(model: Path | None, preset: str):
+    """The estimator in ``model``, or the preset's (trained first if not cached)."""
+    from endoservo.estimation import FourNetworkEstimator
+    from endoservo.experiments.presets import ensure_model, get_preset
+
+    if model is not None:
+        est = FourNetworkEstimator.load(model)
+        console.print(f"model: {model}")
+        return est, model
+    est, directory, built = ensure_model(get_preset(preset))
+    console.print(f"model: {directory}" + (" (trained now)" if built else " (cached)"))
+    return est, directory
+
+
+def _frame_progress() -> Progress:
+    return Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        TimeElapsedColumn(),
+        console=console,
+        transient=True,
+    )
+
+
+@dataset_app.command("build")
+def dataset_build(preset: PresetOpt = "default") -> None:
+    """Render, segment and cache the preset's database (reused while its config is unchanged)."""
+    from endoservo.experiments.presets import ensure_database, get_preset
+
+    start = time.perf_counter()
+    db = ensure_database(get_preset(preset))
+    console.print(
+        f"database: {db.path}  X^b {db.xb.shape}  X^r {db.xr.shape}  "
+        f"({time.perf_counter() - start:.1f} s)"
+    )
+
+
+def read_image(path: Path) -> np.ndarray:
+    """Read an RGB image file, with a clear error for anything else."""
+    import cv2
+
+    if not path.is_file():
+        raise EndoservoError(f"image {str(path)!r} does not exist")
+    data = np.fromfile(str(path), dtype=np.uint8)
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if img is None:
+        raise EndoservoError(f"image {str(path)!r} is not a readable image file")
+    if img.size == 0:
+        raise EndoservoError(f"image {str(path)!r} is empty")
+    if img.ndim != 3 or img.shape[2] != 3:
+        channels = 1 if img.ndim == 2 else img.shape[2]
+        raise EndoservoError(
+            f"image {str(path)!r} has {channels} channel(s); valid: a 3-channel colour image"
+        )
+    if img.dtype != np.uint8:
+        raise EndoservoError(f"image {str(path)!r} has dtype {img.dtype}; valid: 8-bit")
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def estimate(
+    images: Annotated[list[Path], typer.Argument(help="Endoscope frames (colour images).")],
+    model: ModelOpt = None,
+    preset: PresetOpt = "default",
+    json_path: JsonOpt = None,
+) -> None:
+    """Estimate θ1, θ2 from each image: prints the angles, the confidence and the time."""
+    frames = [read_image(p) for p in images]
+    est, _ = load_estimator(model, preset)
+    rows = []
+    for path, frame in zip(images, frames, strict=True):
+        e = est.estimate(frame)
+        rows.append(
+            {
+                "image": str(path),
+                "theta1_deg": e.theta1_deg,
+                "theta2_deg": e.theta2_deg,
+                "confidence": e.confidence,
+                "ms": e.ms,
+            }
+        )
+    console.print(
+        rows_table("estimates", rows, ["image", "theta1_deg", "theta2_deg", "confidence", "ms"])
+    )
+    maybe_write_json(json_path, rows)
+
+
+@evaluate_app.command("segmentation")
+def evaluate_segmentation_cmd(
+    preset: PresetOpt = "default",
+    background: BackgroundOpt = None,
+    json_path: JsonOpt = None,
+) -> None:
+    """Mean and p10 IoU of the segmentation against ground truth over a grid of poses."""
+    from endoservo.experiments.pose_eval import evaluate_segmentation
+    from endoservo.experiments.presets import get_preset
+
+    p = get_preset(preset)
+    bgs = background or list(BUILTIN_BACKGROUNDS)
+    rows = evaluate_segmentation(bgs, p.segmentation_step_deg, p.database.segmentation)
+    console.print(
+        rows_table(
+            f"segmentation IoU ({p.segmentation_step_deg:g}° grid)",
+            rows,
+            ["background", "iou_mean", "iou_p10", "iou_min", "poses"],
+        )
+    )
+    maybe_write_json(json_path, rows)
+
+
+def run_pose_evaluation(est, preset_name: str, backgrounds: list[str], out: Path | None):
+    """Fig. 7 on every background; writes plots and the example strip when ``out`` is set."""
+    from endoservo.experiments.pose_eval import (
+        background_label,
+        evaluate_training_images,
+        evaluate_trajectory,
+        pose_rows,
+        strip_examples,
+    )
+    from endoservo.experiments.presets import ensure_database, get_preset
+    from endoservo.plots.pose import plot_fig7, plot_strip
+
+    p = get_preset(preset_name)
+    evals = []
+    db = ensure_database(p) if est.image_size == p.database.image_size else None
+    if db is not None:
+        evals.append(evaluate_training_images(est, db, p.eval_training_fraction))
+    with _frame_progress() as bar:
+        for bg in backgrounds:
+            for case in ("sine", "teleop"):
+                task = bar.add_task(f"{case} on {background_label(bg)}", total=None)
+                ev = evaluate_trajectory(
+                    est,
+                    case,
+                    bg,
+                    p.eval_duration_s,
+                    on_frame=lambda i, n, task=task: bar.update(task, completed=i, total=n),
+                )
+                evals.append(ev)
+    rows = pose_rows(evals)
+    figures: dict[str, str] = {}
+    if out is not None:
+        for bg in {e.background for e in evals if e.case != "training"}:
+            sel = [e for e in evals if e.background == bg]
+            figures[f"fig7_{bg}"] = plot_fig7(sel, out / f"fig7_{bg}.png", f"Fig. 7, {bg}").name
+        if db is not None:
+            tr = [e for e in evals if e.case == "training"]
+            figures["fig7_training"] = plot_fig7(tr, out / "fig7_training.png").name
+        poses = [(0.0, -40.0), (15.0, 20.0), (30.0, -10.0), (45.0, 35.0), (22.0, 0.0)]
+        for bg in backgrounds:
+            ex = strip_examples(est, bg, poses)
+            caps = [
+                f"true ({e.theta_true_deg[0]:.0f}, {e.theta_true_deg[1]:.0f})\n"
+                f"est ({e.theta_hat_deg[0]:.0f}, {e.theta_hat_deg[1]:.0f})"
+                for e in ex
+            ]
+            name = f"strip_{background_label(bg)}"
+            figures[name] = plot_strip(
+                [e.frame for e in ex],
+                [e.mask for e in ex],
+                [e.render for e in ex],
+                caps,
+                out / f"{name}.png",
+            ).name
+    return rows, evals, figures
+
+
+@evaluate_app.command("pose")
+def evaluate_pose_cmd(
+    model: ModelOpt = None,
+    preset: PresetOpt = "default",
+    background: BackgroundOpt = None,
+    out: Annotated[Path, typer.Option("--out", help="Directory for the figures.")] = Path(
+        "runs/pose"
+    ),
+    json_path: JsonOpt = None,
+) -> None:
+    """RMSE of θ̂ on the training images, along a sine and along a teleoperation trajectory."""
+    est, _ = load_estimator(model, preset)
+    bgs = background or list(BUILTIN_BACKGROUNDS)
+    rows, _, figures = run_pose_evaluation(est, preset, bgs, out)
+    console.print(
+        rows_table(
+            "pose RMSE (Fig. 7)",
+            rows,
+            ["case", "background", "joint", "rmse_deg", "frames", "ms_p50"],
+        )
+    )
+    for name in figures.values():
+        console.print(f"wrote {out / name}")
+    maybe_write_json(json_path, rows)
+
+
+def bench_pose(
+    model: ModelOpt = None,
+    preset: PresetOpt = "default",
+    repeats: Annotated[int, typer.Option(help="Timed frames.")] = 200,
+    json_path: JsonOpt = None,
+) -> None:
+    """Per-stage and end-to-end latency of one 640x480 frame on one CPU thread."""
+    from endoservo.estimation.bench import run_pose_benchmark
+
+    est, _ = load_estimator(model, preset)
+    figures = run_pose_benchmark(est, repeats=repeats)
+    console.print(json.dumps(figures, indent=2))
+    maybe_write_json(json_path, figures)

@@ -1,0 +1,55 @@
+"""Compensation: the multi-rate vision PID (paper Eq. 7-9) and the feed-forward baselines.
+
+Pure arithmetic on per-joint arrays; nothing here knows where θ̂ comes from.
+
+Public API
+----------
+:class:`PIDConfig`, :class:`JointLimits`
+    Gains, the clamp on f, anti-windup, derivative filter, confidence gate, hold decay,
+    and the command range.
+:func:`make_schedule` -> :class:`MultiRateSchedule`
+    The one place where the control / vision rates and the latency become ticks.
+:class:`Compensator`
+    The protocol: ``reset()``, ``update(tick, theta_d_deg, measurement_deg, confidence)``,
+    ``command(tick, theta_d_deg, out=None)``, ``correction_deg``.
+:class:`VisionPID`
+    Eq. 7-9 (used with vision at 30 Hz, and with the encoder at 30 Hz or 1 kHz).
+:class:`NoCompensation`, :class:`ModelFeedForward` (+ :func:`fit_backlash`)
+    The baselines.
+"""
+
+from endoservo.control.compensator import (
+    ANTI_WINDUP,
+    HARD_LIMIT_DEG,
+    RATE_TOLERANCE,
+    Compensator,
+    JointLimits,
+    MultiRateSchedule,
+    PIDConfig,
+    VisionPID,
+    make_schedule,
+)
+from endoservo.control.feedforward import (
+    BacklashModel,
+    FeedForwardConfig,
+    ModelFeedForward,
+    NoCompensation,
+    fit_backlash,
+)
+
+__all__ = [
+    "ANTI_WINDUP",
+    "HARD_LIMIT_DEG",
+    "RATE_TOLERANCE",
+    "BacklashModel",
+    "Compensator",
+    "FeedForwardConfig",
+    "JointLimits",
+    "ModelFeedForward",
+    "MultiRateSchedule",
+    "NoCompensation",
+    "PIDConfig",
+    "VisionPID",
+    "fit_backlash",
+    "make_schedule",
+]

@@ -1,0 +1,130 @@
+"""Benchmark of the closed loop: real-time factor and per-tick overhead of the runner.
+
+The trajectory is run closed loop with the given camera, estimator and compensator, with
+every ``plant.step`` timed inside the loop. The runner's overhead per tick (compensator,
+bookkeeping, scheduling) is what remains of the wall time after the plant steps and the
+measured capture and estimate times are taken out. A bare ``plant.step`` loop over θ_d is
+timed too, for reference (its cost differs a little: the commands differ).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from endoservo.errors import check_range
+from endoservo.experiments.trajectories import SineTrajectory
+
+
+class _TimedPlant:
+    """Forwards to a plant, accumulating the wall time of its ``step`` calls."""
+
+    def __init__(self, plant: Any) -> None:
+        self._plant = plant
+        self.step_s = 0.0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._plant, name)
+
+    @property
+    def n_joints(self) -> int:
+        return self._plant.n_joints
+
+    @property
+    def dt_s(self) -> float:
+        return self._plant.dt_s
+
+    def reset(self) -> None:
+        self._plant.reset()
+        self.step_s = 0.0
+
+    def step(self, theta_cmd_deg: Any) -> Any:
+        t0 = time.perf_counter()
+        out = self._plant.step(theta_cmd_deg)
+        self.step_s += time.perf_counter() - t0
+        return out
+
+    def simulate(self, theta_cmd_deg: Any) -> Any:
+        return self._plant.simulate(theta_cmd_deg)
+
+
+def run_loop_benchmark(
+    plant: Any,
+    camera: Any = None,
+    estimator: Any = None,
+    *,
+    config: Any = None,
+    duration_s: float = 2.0,
+    trajectory: SineTrajectory | None = None,
+) -> dict[str, float | int | str]:
+    """Time one closed-loop trial.
+
+    Parameters
+    ----------
+    plant
+        Any plant of the :class:`~endoservo.plant.tsm.Plant` protocol.
+    camera, estimator
+        The vision pipeline (e.g. :class:`~endoservo.experiments.closed_loop.SimulatedCamera`
+        and the trained estimator); required when ``config`` uses vision-pid.
+    config
+        A :class:`~endoservo.experiments.closed_loop.ClosedLoopConfig`; default vision-pid
+        when a camera and an estimator are given, else ``none``.
+    duration_s
+        Simulated time (s): the first ``duration_s`` of the trajectory.
+    trajectory
+        Default: the reference sine.
+
+    Returns
+    -------
+    dict
+        ``realtime_factor`` (simulated / wall time), ``sim_s``, ``wall_s``, ``ticks``,
+        ``frames``, ``plant_step_us`` (plant steps inside the loop, per tick),
+        ``bare_plant_step_us`` (a bare loop over θ_d), ``loop_overhead_us`` (runner +
+        compensator, per tick, without plant and vision), ``capture_ms_p50``, ``estimate_ms_p50``,
+        ``estimate_ms_p99``, ``vision_ms_per_sim_s`` and ``compensator``.
+    """
+    from endoservo.experiments.closed_loop import ClosedLoopConfig, run_closed_loop
+    from endoservo.experiments.trajectories import reference_sine
+
+    dur = check_range("duration_s", duration_s, 0.01, 3600.0, " s")
+    if config is None:
+        name = "vision-pid" if camera is not None and estimator is not None else "none"
+        config = ClosedLoopConfig(compensator=name)
+    traj = trajectory or reference_sine(plant.n_joints)
+    t_s, theta_d = traj.sample(plant.dt_s)
+    steps = min(len(t_s), max(round(dur / plant.dt_s), 1))
+    t_s, theta_d = t_s[:steps], theta_d[:steps]
+
+    plant.reset()
+    step = plant.step
+    t0 = time.perf_counter()
+    for k in range(steps):
+        step(theta_d[k])
+    bare_s = time.perf_counter() - t0
+
+    timed = _TimedPlant(plant)
+    result = run_closed_loop(timed, (t_s, theta_d), config, camera=camera, estimator=estimator)
+    vision_s = 1e-3 * float(np.sum(result.capture_ms) + np.sum(result.estimate_ms))
+    sim_s = steps * plant.dt_s
+    frames = int(result.capture_ticks.size)
+
+    def pct(values: np.ndarray, q: float) -> float:
+        return float(np.percentile(values, q)) if values.size else float("nan")
+
+    return {
+        "compensator": config.compensator,
+        "realtime_factor": sim_s / result.wall_s,
+        "sim_s": sim_s,
+        "wall_s": result.wall_s,
+        "ticks": steps,
+        "frames": frames,
+        "plant_step_us": 1e6 * timed.step_s / steps,
+        "bare_plant_step_us": 1e6 * bare_s / steps,
+        "loop_overhead_us": 1e6 * (result.wall_s - timed.step_s - vision_s) / steps,
+        "capture_ms_p50": pct(result.capture_ms, 50.0),
+        "estimate_ms_p50": pct(result.estimate_ms, 50.0),
+        "estimate_ms_p99": pct(result.estimate_ms, 99.0),
+        "vision_ms_per_sim_s": 1e3 * vision_s / sim_s,
+    }

@@ -1,0 +1,15 @@
+"""Estimation: the four-network pose estimator of paper §II-C (Fig. 6).
+
+``train_estimator(db, ...)`` trains N_theta1 and N_theta2^1..3 on the Table I datasets;
+``FourNetworkEstimator.estimate(frame)`` returns a :class:`PoseEstimate`;
+``save`` / ``FourNetworkEstimator.load`` store it as safetensors + JSON.
+"""
+
+from endoservo.estimation.estimator import (
+    ESTIMATOR_FORMAT,
+    FourNetworkEstimator,
+    PoseEstimate,
+    train_estimator,
+)
+
+__all__ = ["ESTIMATOR_FORMAT", "FourNetworkEstimator", "PoseEstimate", "train_estimator"]

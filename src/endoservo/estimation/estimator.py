@@ -1,0 +1,422 @@
+"""The four-network pose estimator of paper §II-C (strategy of Fig. 6).
+
+``estimate(frame)``: segment the frame -> embed the mask with N_theta1 -> the nearest CAD
+render (over X^r at theta2 = 0) gives theta1_hat -> pick N_theta2^k whose theta1 split
+holds theta1_hat -> embed with it -> the nearest render among X^r at theta1^r =
+theta1_hat gives theta2_hat.
+
+Confidence
+----------
+With d1, d2 the Euclidean feature distances (feature units) of the two retrievals and m
+the contrastive margin the nets were trained with, ``confidence = exp(-max(d1, d2) / m)``
+in (0, 1]: 1 for an exact feature match, exp(-1) ~ 0.37 at the margin (where the loss
+places false pairs), and 0 when the frame holds no instrument (empty mask).
+
+Saved layout
+------------
+A directory holding ``theta1/`` and ``theta2_<k>/`` (each a
+:func:`~endoservo.embedding.save_model` directory: safetensors + JSON),
+``features.safetensors`` (the precomputed CAD features and labels of every net) and
+``estimator.json`` (format, version, splits, margin, segmentation config, index backend,
+image size and the SHA-256 of the features file).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from safetensors import SafetensorError
+from safetensors.numpy import load as st_load
+from safetensors.numpy import save as st_save
+
+from endoservo import __version__
+from endoservo.dataset.database import (
+    PAPER_THETA1_SPLITS,
+    Database,
+    _check_splits,
+    _in_split,
+    paper_datasets,
+)
+from endoservo.embedding import (
+    SiameseConfig,
+    SiameseNet,
+    TrainConfig,
+    embed_masks,
+    load_model,
+    save_model,
+    train_siamese,
+)
+from endoservo.errors import EndoservoError, check_positive
+from endoservo.io import write_bytes_atomic, write_json_atomic
+from endoservo.retrieval import make_index
+from endoservo.vision import SegmentationConfig, segment
+
+__all__ = ["ESTIMATOR_FORMAT", "FourNetworkEstimator", "PoseEstimate", "train_estimator"]
+
+ESTIMATOR_FORMAT = "endoservo.four-network-estimator"
+_FORMAT_VERSION = 1
+_META = "estimator.json"
+_FEATURES = "features.safetensors"
+_EPS = 1e-6
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """One estimate.
+
+    Attributes
+    ----------
+    theta1_deg, theta2_deg
+        Estimated joint angles, deg (labels of the nearest CAD renders; grid angles).
+    confidence
+        In [0, 1]; see the module docstring.
+    ms
+        Wall time of the estimate, milliseconds.
+    """
+
+    theta1_deg: float
+    theta2_deg: float
+    confidence: float
+    ms: float
+
+
+def _check_frame(frame: object) -> np.ndarray:
+    if not isinstance(frame, np.ndarray):
+        raise EndoservoError(
+            f"frame is a {type(frame).__name__}; expected a numpy uint8 image (H, W, 3)"
+        )
+    if frame.ndim != 3 or frame.shape[2] != 3:
+        raise EndoservoError(
+            f"frame has shape {frame.shape}; expected an RGB image (H, W, 3) with 3 channels"
+        )
+    if frame.shape[0] == 0 or frame.shape[1] == 0:
+        raise EndoservoError(f"frame has shape {frame.shape}; the image is empty")
+    if frame.dtype != np.uint8:
+        raise EndoservoError(f"frame has dtype {frame.dtype}; expected uint8")
+    return frame
+
+
+class FourNetworkEstimator:
+    """N_theta1 and N_theta2^1..K with their precomputed CAD feature indexes.
+
+    Parameters
+    ----------
+    theta1_net
+        N_theta1.
+    theta2_nets
+        N_theta2^k, one per split.
+    xr, xr_labels
+        (M, S, S) bool CAD renders and their (M, 2) nominal angles, deg. Only their
+        features are kept.
+    theta1_splits
+        Inclusive theta1 range (deg) of each theta2 net.
+    margin
+        Contrastive margin of training (feature units), for the confidence.
+    segmentation
+        Segmentation parameters (those the database was built with).
+    index
+        Retrieval backend (:func:`~endoservo.retrieval.make_index`).
+    """
+
+    def __init__(
+        self,
+        theta1_net: SiameseNet,
+        theta2_nets: tuple[SiameseNet, ...] | list[SiameseNet],
+        xr: np.ndarray | None,
+        xr_labels: np.ndarray | None,
+        theta1_splits: tuple[tuple[float, float], ...] = PAPER_THETA1_SPLITS,
+        margin: float = 1.0,
+        segmentation: SegmentationConfig | None = None,
+        index: str = "kdtree",
+        *,
+        _features: dict[str, np.ndarray] | None = None,
+    ) -> None:
+        self.theta1_splits = _check_splits(theta1_splits)
+        nets = [theta1_net, *theta2_nets]
+        for i, net in enumerate(nets):
+            if not isinstance(net, SiameseNet):
+                raise EndoservoError(f"network {i} is a {type(net).__name__}; expected SiameseNet")
+        if len(theta2_nets) != len(self.theta1_splits):
+            raise EndoservoError(
+                f"{len(theta2_nets)} theta2 networks for {len(self.theta1_splits)} splits; "
+                "valid: one per split"
+            )
+        sizes = {net.config.input_size for net in nets}
+        if len(sizes) != 1:
+            raise EndoservoError(f"the networks have different input sizes {sorted(sizes)}")
+        self.image_size = sizes.pop()
+        self.theta1_net = theta1_net
+        self.theta2_nets = tuple(theta2_nets)
+        self.margin = check_positive("margin", margin)
+        self.segmentation = SegmentationConfig() if segmentation is None else segmentation
+        self.index_backend = index
+        self.features = _features if _features is not None else self._embed(xr, xr_labels)
+        self._build_indexes()
+        #: Wall time (ms) of each stage of the last estimate.
+        self.last_stage_ms: dict[str, float] = {}
+
+    # ------------------------------------------------------------------ construction
+
+    def _embed(self, xr: np.ndarray | None, xr_labels: np.ndarray | None) -> dict[str, np.ndarray]:
+        if not isinstance(xr, np.ndarray) or not isinstance(xr_labels, np.ndarray):
+            raise EndoservoError("xr and xr_labels must be numpy arrays (M, S, S) and (M, 2)")
+        if xr_labels.shape != (xr.shape[0], 2):
+            raise EndoservoError(f"xr_labels has shape {xr_labels.shape}; expected (M, 2)")
+        out: dict[str, np.ndarray] = {}
+        zero = np.abs(xr_labels[:, 1]) < _EPS
+        if not zero.any():
+            raise EndoservoError("X^r has no render at theta2 = 0 deg; N_theta1 needs them")
+        out["theta1.features"] = embed_masks(self.theta1_net, xr[zero])
+        out["theta1.labels"] = xr_labels[zero].astype(np.float64)
+        pairs = zip(self.theta2_nets, self.theta1_splits, strict=True)
+        for k, (net, split) in enumerate(pairs, start=1):
+            rows = _in_split(xr_labels[:, 0], split)
+            if not rows.any():
+                raise EndoservoError(f"theta1 split {split} holds no CAD render")
+            out[f"theta2_{k}.features"] = embed_masks(net, xr[rows])
+            out[f"theta2_{k}.labels"] = xr_labels[rows].astype(np.float64)
+        return out
+
+    def _build_indexes(self) -> None:
+        f = self.features
+        self._theta1_index = make_index(self.index_backend).build(
+            f["theta1.features"], f["theta1.labels"]
+        )
+        self._theta2_index: list[dict[float, Any]] = []
+        for k in range(1, len(self.theta2_nets) + 1):
+            feats, labels = f[f"theta2_{k}.features"], f[f"theta2_{k}.labels"]
+            per: dict[float, Any] = {}
+            for t1 in np.unique(labels[:, 0]):
+                rows = np.abs(labels[:, 0] - t1) < _EPS
+                per[round(float(t1), 6)] = make_index(self.index_backend).build(
+                    feats[rows], labels[rows]
+                )
+            self._theta2_index.append(per)
+
+    # ------------------------------------------------------------------ inference
+
+    def split_of(self, theta1_deg: float) -> int:
+        """0-based index of the theta2 net for ``theta1_deg`` (the split holding it, else
+        the nearest split)."""
+        dist = [
+            0.0
+            if lo - _EPS <= theta1_deg <= hi + _EPS
+            else min(abs(theta1_deg - lo), abs(theta1_deg - hi))
+            for lo, hi in self.theta1_splits
+        ]
+        return int(np.argmin(dist))
+
+    def estimate(self, frame: np.ndarray) -> PoseEstimate:
+        """Estimate the joint angles from one endoscope frame.
+
+        Parameters
+        ----------
+        frame
+            (H, W, 3) uint8 RGB image.
+
+        Returns
+        -------
+        PoseEstimate
+            Angles in deg (grid labels of the nearest CAD renders), confidence in [0, 1]
+            and the time taken in ms.
+
+        Raises
+        ------
+        EndoservoError
+            If ``frame`` is not a non-empty (H, W, 3) uint8 numpy array.
+        """
+        t0 = time.perf_counter()
+        frame = _check_frame(frame)
+        s = self.image_size
+        mask = segment(frame, self.segmentation, output_shape=(s, s))
+        t_seg = time.perf_counter()
+        est = self.estimate_mask(mask)
+        self.last_stage_ms = {"segmentation": (t_seg - t0) * 1e3, **self.last_stage_ms}
+        return PoseEstimate(est.theta1_deg, est.theta2_deg, est.confidence,
+                            (time.perf_counter() - t0) * 1e3)  # fmt: skip
+
+    def estimate_mask(self, mask: np.ndarray) -> PoseEstimate:
+        """Estimate the joint angles from a binary mask already at the nets' input size.
+
+        This is the estimator without its segmentation stage: what the paper's Fig. 7(a)
+        evaluates on the training images X^b. The time of each stage of the last call is
+        left in :attr:`last_stage_ms` (ms).
+        """
+        s = self.image_size
+        m = np.asarray(mask)
+        if m.shape != (s, s) or m.dtype != np.bool_:
+            raise EndoservoError(
+                f"mask has shape {m.shape} and dtype {m.dtype}; expected bool ({s}, {s})"
+            )
+        t0 = time.perf_counter()
+        f1 = embed_masks(self.theta1_net, m[None])
+        t1 = time.perf_counter()
+        r1 = self._theta1_index.query(f1, 1)
+        theta1 = float(r1.nearest_labels[0, 0])
+        k = self.split_of(theta1)
+        per = self._theta2_index[k]
+        key = round(theta1, 6)
+        if key not in per:  # theta1_hat outside split k's renders: nearest available
+            key = min(per, key=lambda t: abs(t - theta1))
+        t2 = time.perf_counter()
+        f2 = embed_masks(self.theta2_nets[k], m[None])
+        t3 = time.perf_counter()
+        r2 = per[key].query(f2, 1)
+        theta2 = float(r2.nearest_labels[0, 1])
+        t4 = time.perf_counter()
+        d = max(float(r1.distances[0, 0]), float(r2.distances[0, 0]))
+        conf = float(np.exp(-d / self.margin)) if m.any() else 0.0
+        self.last_stage_ms = {
+            "embed_theta1": (t1 - t0) * 1e3,
+            "search_theta1": (t2 - t1) * 1e3,
+            f"embed_theta2_{k + 1}": (t3 - t2) * 1e3,
+            "search_theta2": (t4 - t3) * 1e3,
+        }
+        return PoseEstimate(theta1, theta2, conf, (t4 - t0) * 1e3)
+
+    # ------------------------------------------------------------------ files
+
+    def _net_dirs(self) -> list[str]:
+        return ["theta1"] + [f"theta2_{k}" for k in range(1, len(self.theta2_nets) + 1)]
+
+    def save(self, path_dir: str | Path) -> Path:
+        """Write the estimator to ``path_dir`` (see the module docstring); returns it."""
+        directory = Path(path_dir)
+        for name, net in zip(self._net_dirs(), (self.theta1_net, *self.theta2_nets), strict=True):
+            save_model(directory / name, net, metadata={"estimator_net": name})
+        data = st_save({k: np.ascontiguousarray(v) for k, v in self.features.items()})
+        write_bytes_atomic(directory / _FEATURES, data)
+        record = {
+            "format": ESTIMATOR_FORMAT,
+            "format_version": _FORMAT_VERSION,
+            "endoservo_version": __version__,
+            "nets": self._net_dirs(),
+            "theta1_splits_deg": [list(s) for s in self.theta1_splits],
+            "margin": self.margin,
+            "image_size": self.image_size,
+            "index": self.index_backend,
+            "segmentation": asdict(self.segmentation),
+            "features_sha256": hashlib.sha256(data).hexdigest(),
+        }
+        write_json_atomic(directory / _META, record)
+        return directory
+
+    @classmethod
+    def load(cls, path_dir: str | Path) -> FourNetworkEstimator:
+        """Load an estimator written by :meth:`save`.
+
+        Raises
+        ------
+        EndoservoError
+            If the directory or any file is missing or corrupt.
+        """
+        directory = Path(path_dir)
+        if not directory.is_dir():
+            raise EndoservoError(f"estimator directory {directory} does not exist")
+        meta = directory / _META
+        if not meta.is_file():
+            raise EndoservoError(f"{meta} does not exist; not a saved estimator")
+        try:
+            record = json.loads(meta.read_text(encoding="utf-8"))
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise EndoservoError(f"{meta} is corrupted: not valid JSON ({exc})") from None
+        if not isinstance(record, dict) or record.get("format") != ESTIMATOR_FORMAT:
+            raise EndoservoError(f"{meta} is corrupted: not an {ESTIMATOR_FORMAT} file")
+        if record.get("format_version") != _FORMAT_VERSION:
+            raise EndoservoError(f"{meta} has an unsupported format_version")
+        try:
+            nets = [load_model(directory / str(name))[0] for name in record["nets"]]
+            feat_path = directory / _FEATURES
+            if not feat_path.is_file():
+                raise EndoservoError(f"{feat_path} does not exist")
+            data = feat_path.read_bytes()
+            if hashlib.sha256(data).hexdigest() != record["features_sha256"]:
+                raise EndoservoError(f"{feat_path} is corrupted (SHA-256 mismatch)")
+            features = st_load(data)
+            return cls(
+                nets[0],
+                nets[1:],
+                None,
+                None,
+                theta1_splits=tuple(tuple(s) for s in record["theta1_splits_deg"]),
+                margin=record["margin"],
+                segmentation=SegmentationConfig(**record["segmentation"]),
+                index=record["index"],
+                _features=features,
+            )
+        except EndoservoError:
+            raise
+        except (KeyError, TypeError, ValueError, SafetensorError) as exc:
+            raise EndoservoError(f"{directory} is corrupted ({exc!r})") from None
+
+
+def train_estimator(
+    db: Database,
+    model_config: SiameseConfig | None = None,
+    train_config: TrainConfig | None = None,
+    out_dir: str | Path | None = None,
+    *,
+    theta1_splits: tuple[tuple[float, float], ...] = PAPER_THETA1_SPLITS,
+    pair_seed: int = 0,
+    index: str = "kdtree",
+    progress: bool = True,
+) -> FourNetworkEstimator:
+    """Train N_theta1 and N_theta2^k on the Table I datasets of ``db``.
+
+    Parameters
+    ----------
+    db
+        The database; ``db.image_size`` must equal ``model_config.input_size``.
+    model_config, train_config
+        Passed to :func:`~endoservo.embedding.train_siamese` for every net.
+    out_dir
+        Checkpoints go to ``out_dir/<net>/`` (``theta1``, ``theta2_1``...); a rerun
+        resumes them. None: no checkpoints.
+    theta1_splits
+        Inclusive theta1 ranges (deg) of the theta2 nets.
+    pair_seed
+        Seed of the false-pair draw.
+    index
+        Retrieval backend of the returned estimator.
+    progress
+        Rich progress bars.
+
+    Returns
+    -------
+    FourNetworkEstimator
+        Ready to ``estimate``; call ``save`` to keep it.
+    """
+    if not isinstance(db, Database):
+        raise EndoservoError(f"db is a {type(db).__name__}; expected Database")
+    model_config = SiameseConfig() if model_config is None else model_config
+    train_config = TrainConfig() if train_config is None else train_config
+    if db.image_size != model_config.input_size:
+        raise EndoservoError(
+            f"the database masks are {db.image_size} px but model_config.input_size is "
+            f"{model_config.input_size}; valid: equal sizes"
+        )
+    sets = paper_datasets(db, theta1_splits, seed=pair_seed)
+    nets = []
+    for name in ["theta1"] + [f"theta2_{k}" for k in range(1, len(theta1_splits) + 1)]:
+        ps = sets[name]
+        ckpt = None if out_dir is None else Path(out_dir) / name
+        result = train_siamese(
+            ps.x1, ps.x2, ps.labels, model_config, train_config, ckpt, progress=progress
+        )
+        nets.append(result.model)
+    return FourNetworkEstimator(
+        nets[0],
+        nets[1:],
+        db.xr,
+        db.xr_labels,
+        theta1_splits=theta1_splits,
+        margin=train_config.margin,
+        segmentation=db.config.segmentation,
+        index=index,
+    )

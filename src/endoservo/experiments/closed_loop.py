@@ -1,0 +1,639 @@
+"""The closed-loop runner: master θ_d → compensator (1 kHz) → plant, with θ̂ at 30 Hz.
+
+Per control tick k (DESIGN.md §1)::
+
+    θ_c[k] = compensator.command(k, θ_d[k])          # Eq. 7, f held between updates (Eq. 9)
+    reading = plant.step(θ_c[k])                     # the plant applies Eq. 1-6 to its motors
+    if k is a capture tick:  measure (camera.capture → estimator.estimate, or the encoder)
+    if an estimate is due at k:  compensator.update(k, θ_d[k], θ̂, confidence)
+
+so an estimate delivered at tick k first acts on the command of tick k + 1. The schedule
+(:func:`~endoservo.control.make_schedule`) fixes the capture ticks (every 33rd at 1 kHz /
+30 Hz) and the delivery ticks (capture + latency). The latency is either configured or, with
+``latency_s=None``, the estimator's measured wall time for each frame, capped one tick short
+of the next capture (an "overrun" is counted when the cap binds).
+
+The runner never passes true angles to the camera: a simulated camera reads the state of the
+plant it is attached to (:class:`SimulatedCamera`), as a real camera looks at the real
+instrument. Measurement sources are structural protocols, so a USB endoscope and a trained
+estimator plug in the same way as test doubles. When a camera and an estimator are given to
+a run whose compensator does not use them (none, model-ff, encoder PIDs), they still run on
+the vision schedule, for the record only (θ̂ and estimation RMSE), unless
+``observe_vision=False``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from endoservo.control import (
+    Compensator,
+    FeedForwardConfig,
+    ModelFeedForward,
+    MultiRateSchedule,
+    NoCompensation,
+    PIDConfig,
+    VisionPID,
+    make_schedule,
+)
+from endoservo.errors import EndoservoError, check_choice, check_int, check_range
+from endoservo.experiments.metrics import hysteresis_size_deg, loop_width_deg, rmse_deg
+from endoservo.experiments.trajectories import SineTrajectory
+from endoservo.plant.tsm import Plant, PlantReading
+
+FloatArray = NDArray[np.float64]
+
+#: Compensators a run can use; see :func:`build_compensator`.
+COMPENSATORS = ("none", "vision-pid", "encoder-pid-30hz", "encoder-pid-1khz", "model-ff")
+#: Compensators that measure the vision estimate / the encoder.
+VISION_COMPENSATORS = ("vision-pid",)
+ENCODER_COMPENSATORS = ("encoder-pid-30hz", "encoder-pid-1khz")
+#: Joint speed passed to a renderer for motion blur is clipped to this (deg/s).
+MAX_BLUR_SPEED_DEG_S = 1000.0
+
+
+@runtime_checkable
+class Camera(Protocol):
+    """A camera: one image per call (uint8 (H, W, 3)), or ``None`` for a dropped frame."""
+
+    def capture(self, frame_index: int) -> NDArray[np.uint8] | None:
+        """Capture frame number ``frame_index`` (0, 1, 2, ...) of the run."""
+        ...
+
+
+@runtime_checkable
+class PoseEstimator(Protocol):
+    """Image → an object with ``theta1_deg``, ``theta2_deg``, ``confidence`` (and ``ms``)."""
+
+    def estimate(self, frame: NDArray[np.uint8]) -> Any:
+        """Estimate the joint angles (deg) seen in ``frame``."""
+        ...
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One measurement θ̂ handed to the compensator.
+
+    Attributes
+    ----------
+    theta_deg
+        (J,), deg, or ``None`` when the frame was lost.
+    confidence
+        The estimator's confidence (1 for an encoder).
+    capture_ms, estimate_ms
+        Wall time of the capture and of the estimate, ms (0 for an encoder).
+    estimator_ms
+        The time the estimator reported itself (its ``ms``), NaN if none.
+    """
+
+    theta_deg: FloatArray | None
+    confidence: float
+    capture_ms: float = 0.0
+    estimate_ms: float = 0.0
+    estimator_ms: float = float("nan")
+
+
+class MeasurementSource(Protocol):
+    """Where θ̂ comes from. ``reading`` is the plant's latest report; vision ignores it."""
+
+    def measure(self, frame_index: int, reading: PlantReading) -> Measurement:
+        """Measure after the plant step of a capture tick."""
+        ...
+
+
+class EncoderSensor:
+    """The joint encoder as a measurement source (the paper's bounds; unusable in surgery)."""
+
+    def measure(self, frame_index: int, reading: PlantReading) -> Measurement:
+        """The encoder reading (quantised), confidence 1."""
+        return Measurement(reading.encoder_deg, 1.0)
+
+
+class VisionSensor:
+    """Camera + pose estimator as a measurement source; it never looks at ``reading``.
+
+    Parameters
+    ----------
+    camera, estimator
+        See :class:`Camera` and :class:`PoseEstimator`.
+    n_joints
+        1 uses ``theta1_deg`` only; 2 uses both.
+    """
+
+    def __init__(self, camera: Camera, estimator: PoseEstimator, n_joints: int) -> None:
+        self.camera = camera
+        self.estimator = estimator
+        self.n_joints = n_joints
+
+    def measure(self, frame_index: int, reading: PlantReading) -> Measurement:
+        """Capture a frame and estimate the pose; a lost or non-finite estimate gives None."""
+        clock = time.perf_counter
+        t0 = clock()
+        image = self.camera.capture(frame_index)
+        t1 = clock()
+        if image is None:
+            return Measurement(None, 0.0, (t1 - t0) * 1e3)
+        est = self.estimator.estimate(image)
+        t2 = clock()
+        angles = np.array([est.theta1_deg, est.theta2_deg][: self.n_joints], dtype=np.float64)
+        conf = float(est.confidence)
+        own = float(getattr(est, "ms", float("nan")))
+        return Measurement(angles, conf, (t1 - t0) * 1e3, (t2 - t1) * 1e3, own)
+
+
+class SimulatedCamera:
+    """The endoscope camera of the simulated bench, looking at the plant it is attached to.
+
+    Parameters
+    ----------
+    renderer
+        An object with ``render(theta1_deg, theta2_deg, theta1_vel_deg_s, theta2_vel_deg_s,
+        frame_index)`` returning a frame with ``.image`` (e.g.
+        :class:`~endoservo.scene.EndoscopeRenderer`).
+    plant
+        The plant whose true state is filmed; it must expose ``theta_deg`` (J,), deg, as
+        :class:`~endoservo.plant.tsm.TendonSheathPlant` does. Or pass ``joint_state``.
+    joint_state
+        A callable returning the true joint angles (J,), deg, instead of ``plant``.
+    frame_period_s
+        Time between captures (s), for the motion-blur velocity: the velocity is the
+        difference of the angles at consecutive captures over this period (0 at the first).
+    """
+
+    def __init__(
+        self,
+        renderer: Any,
+        plant: Any = None,
+        *,
+        joint_state: Callable[[], FloatArray] | None = None,
+        frame_period_s: float = 1.0 / 30.0,
+    ) -> None:
+        if joint_state is None:
+            if plant is None or not hasattr(plant, "theta_deg"):
+                raise EndoservoError(
+                    "SimulatedCamera needs a plant exposing theta_deg, or joint_state=callable"
+                )
+            joint_state = lambda: plant.theta_deg  # noqa: E731
+        self.renderer = renderer
+        self._state = joint_state
+        self._period_s = check_range("frame_period_s", frame_period_s, 1e-4, 10.0, " s")
+        self._prev: FloatArray | None = None
+        self._prev_index = -1
+
+    def capture(self, frame_index: int) -> NDArray[np.uint8]:
+        """Render the instrument's current pose (velocity from the previous capture)."""
+        theta = np.zeros(2)
+        s = np.asarray(self._state(), dtype=np.float64)
+        theta[: s.shape[0]] = s
+        vel = np.zeros(2)
+        if self._prev is not None and frame_index > self._prev_index:
+            vel = (theta - self._prev) / ((frame_index - self._prev_index) * self._period_s)
+        self._prev, self._prev_index = theta, frame_index
+        clipped = np.clip(theta, -90.0, 90.0)
+        vel = np.clip(vel, -MAX_BLUR_SPEED_DEG_S, MAX_BLUR_SPEED_DEG_S)
+        frame = self.renderer.render(clipped[0], clipped[1], vel[0], vel[1], frame_index)
+        return frame.image
+
+
+@dataclass(frozen=True, kw_only=True)
+class ClosedLoopConfig:
+    """One closed-loop trial (saved with every run).
+
+    Attributes
+    ----------
+    compensator
+        One of :data:`COMPENSATORS`.
+    pid
+        Gains of vision-pid (and of the encoder PIDs when ``encoder_pid`` is None).
+    encoder_pid
+        Gains of encoder-pid-30hz / encoder-pid-1khz; ``None``: ``pid``.
+    feedforward
+        Identification and smoothing of model-ff.
+    control_rate_hz, vision_rate_hz
+        Rates (Hz); the control rate must match the plant's dt.
+    latency_s
+        Capture-to-estimate latency of vision-pid (s); ``None``: the measured wall time of
+        each estimate. The encoder PIDs have none.
+    observe_vision
+        Run a given camera + estimator for the record when the compensator ignores them.
+    frame_drop_probability
+        Fault injection: each frame is lost with this probability (seeded by ``seed``).
+    seed
+        Seeds the fault injection.
+    progress_every_ticks
+        How often ``progress`` is called.
+    """
+
+    compensator: str = "vision-pid"
+    pid: PIDConfig = field(default_factory=PIDConfig)
+    encoder_pid: PIDConfig | None = None
+    feedforward: FeedForwardConfig = field(default_factory=FeedForwardConfig)
+    control_rate_hz: float = 1000.0
+    vision_rate_hz: float = 30.0
+    latency_s: float | None = 0.010
+    observe_vision: bool = True
+    frame_drop_probability: float = 0.0
+    seed: int = 0
+    progress_every_ticks: int = 1000
+
+    def __post_init__(self) -> None:
+        check_choice("compensator", self.compensator, COMPENSATORS)
+        if not isinstance(self.pid, PIDConfig):
+            raise EndoservoError(f"pid={self.pid!r} is not a PIDConfig")
+        if self.encoder_pid is not None and not isinstance(self.encoder_pid, PIDConfig):
+            raise EndoservoError(f"encoder_pid={self.encoder_pid!r} is not a PIDConfig")
+        if not isinstance(self.feedforward, FeedForwardConfig):
+            raise EndoservoError(f"feedforward={self.feedforward!r} is not a FeedForwardConfig")
+        self.schedule()  # validates the rates and the latency
+        check_range("frame_drop_probability", self.frame_drop_probability, 0.0, 1.0)
+        check_int("seed", self.seed, 0)
+        check_int("progress_every_ticks", self.progress_every_ticks, 1)
+
+    def schedule(self) -> MultiRateSchedule:
+        """The schedule of the compensator's measurements (vision schedule if it has none)."""
+        c, v = self.control_rate_hz, self.vision_rate_hz
+        if self.compensator == "encoder-pid-1khz":
+            return make_schedule(c, c, 0.0)
+        if self.compensator == "encoder-pid-30hz":
+            return make_schedule(c, v, 0.0)
+        return make_schedule(c, v, self.latency_s or 0.0)
+
+    def vision_schedule(self) -> MultiRateSchedule:
+        """The camera's schedule (with the configured latency)."""
+        return make_schedule(self.control_rate_hz, self.vision_rate_hz, self.latency_s or 0.0)
+
+
+def build_compensator(
+    config: ClosedLoopConfig, n_joints: int, *, plant_config: Any = None
+) -> Compensator:
+    """The compensator that ``config.compensator`` names.
+
+    Parameters
+    ----------
+    config
+        The trial's configuration.
+    n_joints
+        Number of joints of the plant.
+    plant_config
+        The :class:`~endoservo.plant.config.PlantConfig` model-ff is identified on (at
+        ``config.feedforward.identification_bend_deg``); required for model-ff only.
+    """
+    name = config.compensator
+    if name == "none":
+        lim = config.pid.command_limits() if config.pid.n_joints == n_joints else None
+        return NoCompensation(n_joints, lim)
+    if name == "model-ff":
+        if plant_config is None:
+            raise EndoservoError("compensator='model-ff' needs plant_config to identify its model")
+        return ModelFeedForward.identify(plant_config, config.feedforward)
+    pid = config.pid if name in VISION_COMPENSATORS else (config.encoder_pid or config.pid)
+    if pid.n_joints != n_joints:
+        raise EndoservoError(
+            f"the PID gains have {pid.n_joints} joints but the plant has {n_joints}; "
+            "valid: one gain per joint"
+        )
+    return VisionPID(pid, config.schedule())
+
+
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """A closed-loop trial: time series (T ticks, J joints) and per-frame records (F frames).
+
+    Attributes
+    ----------
+    config, schedule
+        The trial's configuration and the compensator's measurement schedule.
+    measurement
+        ``"vision"``, ``"encoder"`` or ``"none"``: what fed the compensator.
+    t_s
+        Tick times (T,), s.
+    theta_d_deg, theta_c_deg, theta_deg
+        Desired, commanded and true joint angles (T, J), deg.
+    correction_deg
+        The correction f applied at each tick (T, J), deg (θ_c − θ_d before the joint
+        clamp for model-ff).
+    motor_deg
+        Motor positions (T, J, 2), deg.
+    theta_hat_deg
+        Vision estimates at their capture ticks (T, J), deg; NaN elsewhere and when lost.
+    capture_ticks, delivery_ticks
+        Per vision frame (F,): when it was captured and when its estimate was delivered.
+    confidence, applied, dropped
+        Per vision frame (F,): confidence (NaN if lost), whether the compensator accepted
+        it, whether the frame was lost.
+    capture_ms, estimate_ms, estimator_ms
+        Per vision frame (F,): wall times of capture and estimate measured by the runner,
+        and the estimator's own report (NaN if none), ms.
+    updates_accepted, updates_rejected
+        Measurements the compensator accepted / rejected (all sources).
+    overruns
+        Frames whose measured latency had to be capped (``latency_s=None`` only).
+    wall_s
+        Wall time of the loop, s.
+    """
+
+    config: ClosedLoopConfig
+    schedule: MultiRateSchedule
+    measurement: str
+    t_s: FloatArray
+    theta_d_deg: FloatArray
+    theta_c_deg: FloatArray
+    theta_deg: FloatArray
+    correction_deg: FloatArray
+    motor_deg: FloatArray
+    theta_hat_deg: FloatArray
+    capture_ticks: NDArray[np.int64]
+    delivery_ticks: NDArray[np.int64]
+    confidence: FloatArray
+    applied: NDArray[np.bool_]
+    dropped: NDArray[np.bool_]
+    capture_ms: FloatArray
+    estimate_ms: FloatArray
+    estimator_ms: FloatArray
+    updates_accepted: int
+    updates_rejected: int
+    overruns: int
+    wall_s: float
+
+    @property
+    def realtime_factor(self) -> float:
+        """Simulated time per wall time (> 1: faster than real time)."""
+        return float(len(self.t_s) * self.schedule.dt_s / max(self.wall_s, 1e-12))
+
+    def columns(self) -> dict[str, FloatArray]:
+        """The time series as named 1-D columns (for a CSV), one per joint and quantity."""
+        out: dict[str, FloatArray] = {"t_s": self.t_s}
+        for j in range(self.theta_d_deg.shape[1]):
+            n = j + 1
+            out[f"theta{n}_d_deg"] = self.theta_d_deg[:, j]
+            out[f"theta{n}_c_deg"] = self.theta_c_deg[:, j]
+            out[f"theta{n}_deg"] = self.theta_deg[:, j]
+            out[f"theta{n}_hat_deg"] = self.theta_hat_deg[:, j]
+            out[f"f{n}_deg"] = self.correction_deg[:, j]
+        return out
+
+
+def _check_trajectory(trajectory: Any, plant: Plant) -> tuple[FloatArray, FloatArray]:
+    if isinstance(trajectory, SineTrajectory):
+        trajectory = trajectory.sample(plant.dt_s)
+    try:
+        t_s, theta_d = trajectory
+    except (TypeError, ValueError):
+        raise EndoservoError(
+            "trajectory must be a SineTrajectory or a pair (t_s (T,), theta_d_deg (T, J))"
+        ) from None
+    t = np.asarray(t_s, dtype=np.float64)
+    d = np.ascontiguousarray(theta_d, dtype=np.float64)
+    n = plant.n_joints
+    if d.ndim != 2 or d.shape[1] != n or t.shape != (d.shape[0],) or d.shape[0] == 0:
+        raise EndoservoError(
+            f"trajectory has t_s {t.shape} and theta_d_deg {d.shape}; expected (T,) and "
+            f"(T, {n}) with T > 0"
+        )
+    if not (np.isfinite(d).all() and np.isfinite(t).all()):
+        raise EndoservoError("trajectory contains NaN or infinity; valid: finite values")
+    if np.abs(d).max() > 90.0:
+        raise EndoservoError(f"theta_d_deg reaches {np.abs(d).max():g}; valid: -90 to 90 deg")
+    if len(t) > 1 and np.max(np.abs(np.diff(t) - plant.dt_s)) > 1e-6 * max(1.0, t[-1]):
+        raise EndoservoError(
+            f"trajectory t_s is not sampled at the plant's dt_s={plant.dt_s:g} s; resample it"
+        )
+    return t, d
+
+
+def run_closed_loop(
+    plant: Plant,
+    trajectory: Any,
+    config: ClosedLoopConfig,
+    *,
+    compensator: Compensator | None = None,
+    camera: Camera | None = None,
+    estimator: PoseEstimator | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> ClosedLoopResult:
+    """Run one closed-loop trial from rest (the plant and the compensator are reset).
+
+    Parameters
+    ----------
+    plant
+        Any :class:`~endoservo.plant.tsm.Plant`; its ``dt_s`` must be 1/control rate.
+    trajectory
+        A :class:`SineTrajectory`, or ``(t_s (T,), theta_d_deg (T, J))`` at the plant's dt.
+    config
+        The trial: which compensator, its gains, the rates and the latency.
+    compensator
+        Use this compensator instead of building the one ``config`` names (e.g. a model-ff
+        identified once for several bends).
+    camera, estimator
+        The vision pipeline; required for vision-pid, optional (observe only) otherwise.
+    progress
+        Called as ``progress(ticks_done, ticks_total)`` every ``progress_every_ticks``.
+
+    Returns
+    -------
+    ClosedLoopResult
+    """
+    t_s, theta_d = _check_trajectory(trajectory, plant)
+    n_ticks, n_j = theta_d.shape
+    schedule = config.schedule()
+    if abs(plant.dt_s * schedule.control_rate_hz - 1.0) > 1e-6:
+        raise EndoservoError(
+            f"control_rate_hz={schedule.control_rate_hz:g} does not match the plant's "
+            f"dt_s={plant.dt_s:g} s; valid: control_rate_hz = 1/dt_s"
+        )
+    has_vision = camera is not None and estimator is not None
+    name = config.compensator
+    if name in VISION_COMPENSATORS and not has_vision:
+        raise EndoservoError(f"compensator={name!r} needs a camera and an estimator")
+    comp = compensator or build_compensator(
+        config, n_j, plant_config=getattr(plant, "config", None)
+    )
+    if comp.n_joints != n_j:
+        raise EndoservoError(f"compensator has {comp.n_joints} joints; the plant has {n_j}")
+    vision = VisionSensor(camera, estimator, n_j) if has_vision else None  # type: ignore[arg-type]
+    ctrl: MeasurementSource | None = None
+    measurement = "none"
+    if name in VISION_COMPENSATORS:
+        ctrl, measurement = vision, "vision"
+    elif name in ENCODER_COMPENSATORS:
+        ctrl, measurement = EncoderSensor(), "encoder"
+    observer = (
+        vision if (vision is not None and ctrl is not vision and config.observe_vision) else None
+    )
+    vis_sched = schedule if ctrl is vision else config.vision_schedule()
+    measured_latency = config.latency_s is None
+
+    theta_c = np.zeros((n_ticks, n_j))
+    theta = np.zeros((n_ticks, n_j))
+    corr = np.zeros((n_ticks, n_j))
+    motor = np.zeros((n_ticks, n_j, 2))
+    theta_hat = np.full((n_ticks, n_j), np.nan)
+    frames: list[tuple[int, int, float, bool, bool, float, float, float]] = []
+    n_vis = len(vis_sched.capture_ticks(n_ticks)) if vision is not None else 0
+    rng = np.random.default_rng(config.seed)
+    drops = rng.random(n_vis) < config.frame_drop_probability
+
+    plant.reset()
+    comp.reset()
+    step = plant.step
+    command = comp.command
+    update = comp.update
+    f_view = comp.correction_deg
+    ctrl_period = schedule.period_ticks
+    next_ctrl = 0 if ctrl is not None else n_ticks
+    vis_period = vis_sched.period_ticks
+    next_obs = 0 if observer is not None else n_ticks
+    frame_index = 0
+    pending_tick, pending = -1, None
+    accepted = rejected = overruns = 0
+    every = config.progress_every_ticks
+    t_start = time.perf_counter()
+
+    def vision_frame(k: int, reading: PlantReading) -> tuple[Measurement, int]:
+        nonlocal frame_index, overruns
+        if drops[frame_index]:
+            m = Measurement(None, 0.0)
+        else:
+            m = vision.measure(frame_index, reading)  # type: ignore[union-attr]
+        lat = vis_sched.latency_ticks
+        if measured_latency:
+            lat = vis_sched.latency_ticks_for(m.estimate_ms * 1e-3)
+            if m.estimate_ms * 1e-3 * vis_sched.control_rate_hz > vis_sched.period_ticks - 1:
+                overruns += 1
+        if m.theta_deg is not None:
+            theta_hat[k] = m.theta_deg
+        conf = m.confidence if m.theta_deg is not None else float("nan")
+        frames.append((k, k + lat, conf, False, m.theta_deg is None, m.capture_ms,
+                       m.estimate_ms, m.estimator_ms))  # fmt: skip
+        frame_index += 1
+        return m, lat
+
+    for k in range(n_ticks):
+        cmd = command(k, theta_d[k], theta_c[k])
+        corr[k] = f_view
+        reading = step(cmd)
+        theta[k] = reading.theta_deg
+        motor[k] = reading.motor_deg
+        if k == next_ctrl:
+            next_ctrl += ctrl_period
+            if ctrl is vision:
+                m, lat = vision_frame(k, reading)
+            else:
+                m, lat = ctrl.measure(k, reading), 0  # type: ignore[union-attr]
+            if lat == 0:
+                ok = update(k, theta_d[k], m.theta_deg, m.confidence)
+                accepted += ok
+                rejected += not ok
+                if ctrl is vision and ok:
+                    frames[-1] = (*frames[-1][:3], True, *frames[-1][4:])
+            else:
+                pending_tick, pending = k + lat, m
+        if k == pending_tick:
+            ok = update(k, theta_d[k], pending.theta_deg, pending.confidence)  # type: ignore[union-attr]
+            accepted += ok
+            rejected += not ok
+            if ok:
+                frames[-1] = (*frames[-1][:3], True, *frames[-1][4:])
+            pending_tick, pending = -1, None
+        if k == next_obs:
+            next_obs += vis_period
+            vision_frame(k, reading)
+        if progress is not None and (k + 1) % every == 0:
+            progress(k + 1, n_ticks)
+    wall = time.perf_counter() - t_start
+    if progress is not None and n_ticks % every:
+        progress(n_ticks, n_ticks)
+
+    rec = list(zip(*frames, strict=True)) if frames else [()] * 8
+    arrays = {
+        "capture_ticks": np.array(rec[0], dtype=np.int64),
+        "delivery_ticks": np.array(rec[1], dtype=np.int64),
+        "confidence": np.array(rec[2], dtype=np.float64),
+        "applied": np.array(rec[3], dtype=bool),
+        "dropped": np.array(rec[4], dtype=bool),
+        "capture_ms": np.array(rec[5], dtype=np.float64),
+        "estimate_ms": np.array(rec[6], dtype=np.float64),
+        "estimator_ms": np.array(rec[7], dtype=np.float64),
+    }
+    series = {"t_s": t_s, "theta_d_deg": theta_d, "theta_c_deg": theta_c, "theta_deg": theta,
+              "correction_deg": corr, "motor_deg": motor, "theta_hat_deg": theta_hat}  # fmt: skip
+    for a in (*series.values(), *arrays.values()):
+        a.flags.writeable = False
+    return ClosedLoopResult(
+        config=config,
+        schedule=schedule,
+        measurement=measurement,
+        **series,
+        **arrays,
+        updates_accepted=int(accepted),
+        updates_rejected=int(rejected),
+        overruns=int(overruns),
+        wall_s=float(wall),
+    )
+
+
+def evaluation_mask(t_s: FloatArray, discard_s: float) -> NDArray[np.bool_]:
+    """Samples after the first ``discard_s`` seconds (T,)."""
+    return np.asarray(t_s) > check_range("discard_s", discard_s, 0.0, 1e6, " s")
+
+
+def sine_evaluation_mask(t_s: FloatArray, trajectory: SineTrajectory) -> NDArray[np.bool_]:
+    """Samples after the sine's first period (the blend-in), which the metrics discard."""
+    return evaluation_mask(t_s, trajectory.period_s)
+
+
+def _percentile(values: FloatArray, q: float) -> float | None:
+    v = values[np.isfinite(values)]
+    return float(np.percentile(v, q)) if v.size else None
+
+
+def closed_loop_metrics(
+    result: ClosedLoopResult, evaluated_mask: NDArray[np.bool_]
+) -> list[dict[str, Any]]:
+    """One row per joint: the Table II metrics and more, over the evaluated ticks.
+
+    Keys: ``compensator``, ``joint`` (1-based), ``hysteresis_size_deg`` (max e − min e),
+    ``rmse_deg``, ``loop_width_deg``, ``estimation_rmse_deg`` (RMS of θ̂ − θ at the
+    evaluated camera instants; None without vision), ``latency_ms_p50`` / ``latency_ms_p99``
+    (estimate wall time; None without vision), ``max_abs_correction_deg``, ``frames``,
+    ``frames_lost``, ``updates_rejected``.
+    """
+    m = np.asarray(evaluated_mask, dtype=bool)
+    if m.shape != result.t_s.shape or not m.any():
+        raise EndoservoError(
+            f"evaluated_mask has shape {m.shape}; expected {result.t_s.shape} selecting >= 1 tick"
+        )
+    ticks = result.capture_ticks
+    in_eval = m[ticks] if ticks.size else np.zeros(0, bool)
+    rows: list[dict[str, Any]] = []
+    for j in range(result.theta_d_deg.shape[1]):
+        d, a = result.theta_d_deg[:, j], result.theta_deg[:, j]
+        hat = result.theta_hat_deg[ticks, j] if ticks.size else np.zeros(0)
+        ok = in_eval & np.isfinite(hat)
+        est_rmse = (
+            float(np.sqrt(np.mean((hat[ok] - result.theta_deg[ticks[ok], j]) ** 2)))
+            if ok.any()
+            else None
+        )
+        lat = result.estimate_ms[in_eval & ~result.dropped] if ticks.size else np.zeros(0)
+        rows.append({
+            "compensator": result.config.compensator,
+            "joint": j + 1,
+            "hysteresis_size_deg": hysteresis_size_deg(d, a, m),
+            "rmse_deg": rmse_deg(d, a, m),
+            "loop_width_deg": loop_width_deg(d, a, m),
+            "estimation_rmse_deg": est_rmse,
+            "latency_ms_p50": _percentile(lat, 50.0),
+            "latency_ms_p99": _percentile(lat, 99.0),
+            "max_abs_correction_deg": float(np.abs(result.correction_deg[:, j]).max()),
+            "frames": int(ticks.size),
+            "frames_lost": int(result.dropped.sum()),
+            "updates_rejected": result.updates_rejected,
+        })  # fmt: skip
+    return rows

@@ -1,0 +1,186 @@
+"""Named presets (``quick``, ``default``, ``paper``) and the cached pose model they build.
+
+A preset fixes the database grid, the networks and their training, and the size of the
+evaluations. ``paper`` is the paper's setup exactly (1° grid, 100×100 input, the authors'
+32-64-128-256-256 net, Adam at 1e-5 decayed ×0.96 per epoch, batch 200). ``default``
+is sized to finish the whole pose pipeline on a 2-core laptop CPU in under 20 minutes:
+a 2° training grid, 64×64 masks, a 16-32-64-64-128 net and a larger learning rate (1e-5
+does not converge in a few epochs). ``quick`` is for tests and CI.
+
+Models are cached under ``$ENDOSERVO_CACHE`` (default ``./.cache/endoservo``) in a
+directory named by a hash of everything that determines them, so an identical second run
+reuses them, and a changed config trains a new one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from endoservo.dataset import Database, DatabaseConfig, build_database
+from endoservo.embedding import SiameseConfig, TrainConfig
+from endoservo.errors import EndoservoError, check_choice, check_positive
+from endoservo.estimation import FourNetworkEstimator, train_estimator
+
+PRESET_NAMES = ("quick", "default", "paper")
+
+
+@dataclass(frozen=True, kw_only=True)
+class PosePreset:
+    """Everything that defines a pose model and its evaluation.
+
+    Attributes
+    ----------
+    name
+        The preset's name.
+    database
+        The X^b / X^r grid, backgrounds and image size.
+    model
+        The SCNN architecture.
+    train
+        Its training.
+    eval_duration_s
+        Length of each evaluated trajectory (sine, teleoperation), s.
+    eval_training_fraction
+        Fraction of the training images X^b re-estimated for Fig. 7(a) (1 = all).
+    segmentation_step_deg
+        Grid step of the segmentation IoU evaluation, deg.
+    """
+
+    name: str
+    database: DatabaseConfig
+    model: SiameseConfig
+    train: TrainConfig
+    eval_duration_s: float
+    eval_training_fraction: float = 1.0
+    segmentation_step_deg: float = 10.0
+
+    def __post_init__(self) -> None:
+        check_positive("eval_duration_s", self.eval_duration_s)
+        check_positive("eval_training_fraction", self.eval_training_fraction)
+        check_positive("segmentation_step_deg", self.segmentation_step_deg)
+        if self.database.image_size != self.model.input_size:
+            raise EndoservoError(
+                f"database image_size={self.database.image_size} differs from the model's "
+                f"input_size={self.model.input_size}; valid: equal sizes"
+            )
+
+    def model_hash(self) -> str:
+        """Hash of the database, the architecture and the training: names the model."""
+        blob = json.dumps(
+            {
+                "database": self.database.config_hash(),
+                "model": dataclasses.asdict(self.model),
+                "train": dataclasses.asdict(self.train),
+            },
+            sort_keys=True,
+            default=str,
+        )
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def _presets() -> dict[str, PosePreset]:
+    quick = PosePreset(
+        name="quick",
+        database=DatabaseConfig(step_deg=10.0, backgrounds=("colon",), image_size=32),
+        model=SiameseConfig(
+            input_size=32, filters=(4, 8, 8, 16, 16), fc_sizes=(32,), feature_dim=16
+        ),
+        train=TrainConfig(lr=3e-3, epochs=3, l2_alpha=1e-3, num_threads=1),
+        eval_duration_s=3.0,
+        segmentation_step_deg=25.0,
+    )
+    default = PosePreset(
+        name="default",
+        database=DatabaseConfig(step_deg=2.0, image_size=64),
+        model=SiameseConfig(
+            input_size=64, filters=(16, 32, 64, 64, 128), fc_sizes=(128,), feature_dim=64
+        ),
+        train=TrainConfig(lr=1e-3, epochs=5, l2_alpha=1e-4, num_threads=1),
+        eval_duration_s=20.0,
+    )
+    paper = PosePreset(
+        name="paper",
+        database=DatabaseConfig(step_deg=1.0, image_size=100),
+        model=SiameseConfig(),
+        train=TrainConfig(epochs=20),
+        eval_duration_s=35.0,
+        segmentation_step_deg=5.0,
+    )
+    return {p.name: p for p in (quick, default, paper)}
+
+
+PRESETS: dict[str, PosePreset] = _presets()
+
+
+def get_preset(name: str) -> PosePreset:
+    """The preset called ``name`` (quick, default or paper)."""
+    return PRESETS[check_choice("preset", name, PRESET_NAMES)]
+
+
+def cache_root() -> Path:
+    """Where databases, checkpoints and models are cached."""
+    return Path(os.environ.get("ENDOSERVO_CACHE", ".cache/endoservo"))
+
+
+def model_dir(preset: PosePreset, root: Path | None = None) -> Path:
+    """The cache directory of the preset's trained estimator."""
+    return (root or cache_root()) / "models" / f"{preset.name}-{preset.model_hash()}"
+
+
+def ensure_database(
+    preset: PosePreset, root: Path | None = None, progress: bool = True
+) -> Database:
+    """Build (or load from the cache) the preset's database."""
+    return build_database(preset.database, (root or cache_root()) / "databases", progress=progress)
+
+
+def ensure_model(
+    preset: PosePreset, root: Path | None = None, progress: bool = True
+) -> tuple[FourNetworkEstimator, Path, bool]:
+    """Load the preset's estimator from the cache, or build the database and train it.
+
+    Training checkpoints each network after every epoch, so an interrupted run resumes.
+    The finished estimator is written to a temporary directory and renamed into place.
+
+    Returns
+    -------
+    estimator, directory, built
+        The estimator, its directory, and whether it was trained in this call.
+    """
+    root = root or cache_root()
+    target = model_dir(preset, root)
+    if (target / "estimator.json").is_file():
+        return FourNetworkEstimator.load(target), target, False
+    db = ensure_database(preset, root, progress)
+    ckpt = root / "checkpoints" / target.name
+    est = train_estimator(db, preset.model, preset.train, ckpt, progress=progress)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    try:
+        est.save(tmp)
+        os.replace(tmp, target)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    shutil.rmtree(ckpt, ignore_errors=True)
+    return est, target, True
+
+
+def preset_summary(preset: PosePreset) -> dict[str, Any]:
+    """A JSON-ready description of the preset, for run directories."""
+    return {
+        "name": preset.name,
+        "database": preset.database.to_dict(),
+        "model": dataclasses.asdict(preset.model),
+        "train": dataclasses.asdict(preset.train),
+        "eval_duration_s": preset.eval_duration_s,
+        "model_hash": preset.model_hash(),
+    }

@@ -1,0 +1,209 @@
+"""The paper's Table II: hysteresis size and RMSE per sheath configuration and compensator.
+
+Every compensator runs in the same process on the same plant, trajectory and camera:
+``none`` (kinematic feed-forward only), ``vision-pid`` (the paper's compensator, fed by
+the pose estimator), ``encoder-pid-30hz`` and ``encoder-pid-1khz`` (bounds: an encoder
+cannot be used in surgery) and ``model-ff`` (a hysteresis model identified at 0° and
+inverted: the prior work that breaks when the sheath changes).
+
+Trials differ only in what is random: the camera's per-frame noise, exposure and white
+balance. The plant is deterministic, so trials of a compensator that does not use the
+camera are identical; they are run once and counted for every trial. As in the paper,
+the reported hysteresis size is the maximum over trials and the RMSE the mean.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from endoservo.experiments.closed_loop import (
+    VISION_COMPENSATORS,
+    ClosedLoopConfig,
+    ClosedLoopResult,
+    SimulatedCamera,
+    closed_loop_metrics,
+    run_closed_loop,
+    sine_evaluation_mask,
+)
+from endoservo.experiments.trajectories import SineTrajectory
+from endoservo.plant.config import PlantConfig
+from endoservo.plant.tsm import TendonSheathPlant
+from endoservo.scene import EndoscopeRenderer, SceneConfig
+
+#: The paper's Table II: (sheath_deg, compensator, joint) -> (hysteresis size, RMSE), deg.
+PAPER_TABLE2: dict[tuple[float, str, int], tuple[float, float]] = {
+    (0.0, "none", 1): (17.0, 8.03),
+    (0.0, "none", 2): (23.0, 7.97),
+    (90.0, "none", 1): (18.0, 8.20),
+    (90.0, "none", 2): (17.0, 11.64),
+    (180.0, "none", 1): (30.0, 9.57),
+    (180.0, "none", 2): (28.0, 13.99),
+    (270.0, "none", 1): (19.0, 11.18),
+    (270.0, "none", 2): (30.0, 12.51),
+    (0.0, "vision-pid", 1): (8.0, 2.99),
+    (0.0, "vision-pid", 2): (9.0, 3.37),
+    (90.0, "vision-pid", 1): (7.0, 2.96),
+    (90.0, "vision-pid", 2): (7.0, 4.38),
+    (180.0, "vision-pid", 1): (9.0, 3.51),
+    (180.0, "vision-pid", 2): (8.0, 3.28),
+    (270.0, "vision-pid", 1): (8.0, 5.46),
+    (270.0, "vision-pid", 2): (12.0, 4.94),
+}
+
+#: Frame indices of trial k start at k times this (fresh camera noise per trial).
+TRIAL_FRAME_STRIDE = 100_000
+
+
+class _OffsetRenderer:
+    """A renderer whose frame indices start at an offset (one offset per trial)."""
+
+    def __init__(self, renderer: EndoscopeRenderer, offset: int) -> None:
+        self._r = renderer
+        self._offset = offset
+
+    def render(self, theta1_deg, theta2_deg, theta1_vel_deg_s, theta2_vel_deg_s, frame_index):
+        return self._r.render(
+            theta1_deg, theta2_deg, theta1_vel_deg_s, theta2_vel_deg_s, self._offset + frame_index
+        )
+
+
+def run_trial(
+    plant_config: PlantConfig,
+    sheath_deg: float,
+    config: ClosedLoopConfig,
+    trajectory: SineTrajectory | tuple[np.ndarray, np.ndarray],
+    *,
+    estimator: Any = None,
+    background: str | Path = "colon",
+    scene: SceneConfig | None = None,
+    trial: int = 0,
+    progress: Callable[[int, int], None] | None = None,
+) -> ClosedLoopResult:
+    """One closed-loop trial at one sheath bend, with the simulated endoscope when needed."""
+    plant = TendonSheathPlant(plant_config, sheath_deg)
+    camera = None
+    renderer = None
+    if config.compensator in VISION_COMPENSATORS or (config.observe_vision and estimator):
+        renderer = EndoscopeRenderer(
+            scene or SceneConfig(), background=background, seed=0, background_seed=0
+        )
+        camera = SimulatedCamera(
+            _OffsetRenderer(renderer, 2 * TRIAL_FRAME_STRIDE * (trial + 1)),
+            plant,
+            frame_period_s=1.0 / config.vision_rate_hz,
+        )
+    try:
+        return run_closed_loop(
+            plant,
+            trajectory,
+            config,
+            camera=camera,
+            estimator=estimator if camera else None,
+            progress=progress,
+        )
+    finally:
+        if renderer is not None:
+            renderer.close()
+
+
+@dataclass(frozen=True)
+class Table2Result:
+    """Per-trial rows, the aggregated Table II rows, and one example trial per cell."""
+
+    trial_rows: list[dict[str, Any]]
+    rows: list[dict[str, Any]]
+    examples: dict[tuple[float, str], ClosedLoopResult]
+
+
+def aggregate(trial_rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Table II cells: hysteresis size = max over trials, RMSE = mean over trials."""
+    cells: dict[tuple[float, str, int], list[dict[str, Any]]] = {}
+    for r in trial_rows:
+        cells.setdefault((r["sheath_deg"], r["compensator"], r["joint"]), []).append(r)
+    out = []
+    for (bend, comp, joint), rs in cells.items():
+        est = [r["estimation_rmse_deg"] for r in rs if r["estimation_rmse_deg"] is not None]
+        paper = PAPER_TABLE2.get((bend, comp, joint))
+        out.append(
+            {
+                "sheath_deg": bend,
+                "compensator": comp,
+                "joint": joint,
+                "hysteresis_size_deg": max(r["hysteresis_size_deg"] for r in rs),
+                "rmse_deg": float(np.mean([r["rmse_deg"] for r in rs])),
+                "loop_width_deg": float(np.mean([r["loop_width_deg"] for r in rs])),
+                "estimation_rmse_deg": float(np.mean(est)) if est else None,
+                "max_abs_correction_deg": max(r["max_abs_correction_deg"] for r in rs),
+                "trials": len(rs),
+                "paper_hysteresis_size_deg": paper[0] if paper else None,
+                "paper_rmse_deg": paper[1] if paper else None,
+            }
+        )
+    return out
+
+
+def rmse_reduction(rows: Sequence[dict[str, Any]], compensator: str = "vision-pid") -> list[dict]:
+    """Per (bend, joint): 1 − RMSE(compensator) / RMSE(none), as a fraction."""
+    base = {
+        (r["sheath_deg"], r["joint"]): r["rmse_deg"] for r in rows if r["compensator"] == "none"
+    }
+    out = []
+    for r in rows:
+        key = (r["sheath_deg"], r["joint"])
+        if r["compensator"] == compensator and key in base and base[key] > 0:
+            out.append(
+                {
+                    "sheath_deg": key[0],
+                    "joint": key[1],
+                    "rmse_reduction": 1.0 - r["rmse_deg"] / base[key],
+                }
+            )
+    return out
+
+
+def run_table2(
+    plant_config: PlantConfig,
+    bends_deg: Sequence[float],
+    compensators: Sequence[str],
+    trials: int,
+    base: ClosedLoopConfig,
+    trajectory: SineTrajectory,
+    *,
+    estimator: Any = None,
+    background: str | Path = "colon",
+    on_trial: Callable[[str], None] | None = None,
+) -> Table2Result:
+    """Run every (bend, compensator, trial) cell; see the module docstring."""
+    trial_rows: list[dict[str, Any]] = []
+    examples: dict[tuple[float, str], ClosedLoopResult] = {}
+    for bend in bends_deg:
+        for comp in compensators:
+            cfg = dataclasses.replace(base, compensator=comp, observe_vision=False)
+            needs_camera = comp in VISION_COMPENSATORS
+            runs = trials if needs_camera else 1
+            for k in range(runs):
+                if on_trial is not None:
+                    on_trial(f"{comp} at {bend:g}°, trial {k + 1}/{runs}")
+                res = run_trial(
+                    plant_config,
+                    bend,
+                    dataclasses.replace(cfg, seed=k),
+                    trajectory,
+                    estimator=estimator,
+                    background=background,
+                    trial=k,
+                )
+                mask = sine_evaluation_mask(res.t_s, trajectory)
+                rows = closed_loop_metrics(res, mask)
+                for copy in range(1 if needs_camera else trials):
+                    for r in rows:
+                        trial = k if needs_camera else copy
+                        trial_rows.append({"sheath_deg": float(bend), "trial": trial, **r})
+                examples.setdefault((float(bend), comp), res)
+    return Table2Result(trial_rows, aggregate(trial_rows), examples)

@@ -1,0 +1,186 @@
+"""VisionPID: Eq. 7-9 holding, the clamp, anti-windup, the derivative, and bad estimates."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from endoservo.control import JointLimits, PIDConfig, VisionPID, make_schedule
+from endoservo.errors import EndoservoError
+
+SCHED = make_schedule(1000.0, 30.0, 0.0)
+H_S = SCHED.period_s  # 0.033 s between updates
+P = SCHED.period_ticks
+
+
+def pid(**kw) -> VisionPID:
+    base = {"kp": (0.5, 0.5), "ki": (2.0, 2.0), "kd": (0.0, 0.0), "limit_deg": (20.0, 20.0),
+            "hold_decay_s": None}  # fmt: skip
+    return VisionPID(PIDConfig(**{**base, **kw}), SCHED)
+
+
+def test_correction_is_held_between_updates_and_uses_theta_d_at_the_update_tick():
+    c = pid()
+    theta_d = np.array([10.0, -4.0])
+    assert c.update(0, theta_d, np.array([6.0, -5.0]), 1.0)
+    e = np.array([4.0, 1.0])
+    f = 0.5 * e + 2.0 * H_S * e
+    np.testing.assert_allclose(c.correction_deg, f)
+    rng = np.random.default_rng(0)
+    for tick in range(1, P):
+        d = rng.uniform(-40, 40, 2)
+        np.testing.assert_allclose(c.command(tick, d), d + f)
+    out = np.empty(2)
+    assert c.command(P - 1, theta_d, out) is out
+
+
+def test_correction_and_command_are_clamped():
+    c = pid(joint_limits=JointLimits(low_deg=(-10.0, -90.0), high_deg=(60.0, 90.0)))
+    c.update(0, np.array([50.0, -80.0]), np.array([-50.0, 80.0]), 1.0)
+    np.testing.assert_allclose(c.correction_deg, [20.0, -20.0])
+    np.testing.assert_allclose(c.command(1, np.array([50.0, -80.0])), [60.0, -90.0])
+
+
+def updates_to_leave_limit(mode: str, n_saturated: int, e_sat: float, e_rev: float) -> int:
+    c = VisionPID(PIDConfig(kp=(0.2,), ki=(1.0,), kd=(0.0,), limit_deg=(5.0,), anti_windup=mode,
+                            joint_limits=JointLimits(low_deg=(-90.0,), high_deg=(90.0,))),
+                  SCHED)  # fmt: skip
+    tick = 0
+    for _ in range(n_saturated):
+        c.update(tick, np.array([e_sat]), np.array([0.0]), 1.0)
+        tick += P
+    assert c.correction_deg[0] == pytest.approx(5.0)
+    for m in range(1, 10_000):
+        c.update(tick, np.array([e_rev]), np.array([0.0]), 1.0)
+        tick += P
+        if c.correction_deg[0] < 5.0:
+            return m
+    return 10_000
+
+
+@pytest.mark.parametrize("mode", ["conditional", "back-calculation"])
+def test_anti_windup_leaves_the_limit_at_the_first_update_after_reversal(mode):
+    # kp·E = 4 < limit = 5: the integrator may hold at most limit − kp·E = 1 deg, so the
+    # first update of the reversed error (−kp·2 + z − ki·h·2 < 5) leaves the limit.
+    assert updates_to_leave_limit(mode, 60, 20.0, -2.0) == 1
+
+
+def test_without_anti_windup_the_integrator_winds_up_by_the_computed_amount():
+    kp, ki, lim, n, e_sat, e_rev = 0.2, 1.0, 5.0, 60, 20.0, -2.0
+    z = n * ki * H_S * e_sat
+    bound = math.floor((z + kp * e_rev - lim) / (ki * H_S * -e_rev)) + 1
+    assert bound > 500
+    assert updates_to_leave_limit("none", n, e_sat, e_rev) == bound
+
+
+def test_derivative_of_a_ramp_and_its_filter():
+    c = pid(kp=(0.0, 0.0), ki=(0.0, 0.0), kd=(0.1, 0.1), limit_deg=(90.0, 90.0))
+    zero = np.zeros(2)
+    for n in range(3):
+        c.update(n * P, zero, np.full(2, -1.0 * n), 1.0)  # e = n
+        np.testing.assert_allclose(c.correction_deg, 0.0 if n == 0 else 0.1 / H_S)
+    c.update(3 * P + 3 * P, zero, np.full(2, -4.0), 1.0)  # gap of 2 frames: fresh, D = 0
+    np.testing.assert_allclose(c.correction_deg, 0.0)
+    cutoff = 5.0
+    c = pid(kp=(0.0, 0.0), ki=(0.0, 0.0), kd=(0.1, 0.1), limit_deg=(90.0, 90.0),
+            derivative_cutoff_hz=cutoff)  # fmt: skip
+    c.update(0, zero, zero, 1.0)
+    c.update(P, zero, np.full(2, -1.0), 1.0)
+    tau = 1 / (2 * math.pi * cutoff)
+    np.testing.assert_allclose(c.correction_deg, 0.1 * (H_S / (tau + H_S)) / H_S)
+
+
+@pytest.mark.parametrize(
+    ("measurement", "confidence"),
+    [([np.nan, 1.0], 1.0), ([np.inf, 1.0], 1.0), ([1.0, -np.inf], 1.0), (None, 1.0),
+     ([1.0, 1.0], 0.2), ([1.0, 1.0], float("nan"))],
+)  # fmt: skip
+def test_rejected_estimates_hold_the_last_good_correction(measurement, confidence):
+    c = pid(min_confidence=0.5)
+    assert c.update(0, np.array([10.0, 10.0]), np.array([7.0, 12.0]), 0.9)
+    good = c.correction_deg.copy()
+    m = None if measurement is None else np.array(measurement)
+    assert not c.update(P, np.array([10.0, 10.0]), m, confidence)
+    np.testing.assert_array_equal(c.correction_deg, good)
+    assert np.isfinite(c.command(P + 1, np.array([10.0, 10.0]))).all()
+    assert (c.accepted, c.rejected) == (1, 1)
+
+
+def test_held_correction_decays_towards_zero_when_configured():
+    c = pid(hold_decay_s=0.1)
+    c.update(0, np.array([10.0, 10.0]), np.array([7.0, 12.0]), 1.0)
+    good = c.correction_deg.copy()
+    c.update(P, np.array([10.0, 10.0]), None, 0.0)
+    np.testing.assert_allclose(c.correction_deg, good * math.exp(-H_S / 0.1))
+    for k in range(2, 200):
+        c.update(k * P, np.array([10.0, 10.0]), np.array([np.nan, np.nan]), 1.0)
+    assert np.abs(c.correction_deg).max() < 1e-6
+
+
+def test_garbage_estimates_never_produce_nan_or_exceed_the_limits():
+    rng = np.random.default_rng(1)
+    lim = JointLimits(low_deg=(-5.0, -50.0), high_deg=(50.0, 50.0))
+    for mode in ("conditional", "back-calculation", "none"):
+        c = pid(kp=(3.0, 3.0), ki=(50.0, 50.0), kd=(0.5, 0.5), anti_windup=mode,
+                derivative_cutoff_hz=10.0, min_confidence=0.3, hold_decay_s=0.5,
+                joint_limits=lim)  # fmt: skip
+        pool = np.array([np.nan, np.inf, -np.inf, 1e300, -1e300, 0.0])
+        for k in range(3000):
+            d = rng.uniform(-60, 60, 2)
+            if rng.random() < 0.05:
+                d[rng.integers(2)] = np.nan
+            theta_c = c.command(k, d)
+            assert np.isfinite(theta_c).all()
+            assert (theta_c >= lim.low_deg).all() and (theta_c <= lim.high_deg).all()
+            if k % 7 == 0:
+                meas = rng.normal(0, 100, 2)
+                meas[rng.random(2) < 0.3] = rng.choice(pool)
+                conf = rng.choice([np.nan, 0.0, 0.2, 0.9, 1.0])
+                c.update(k, np.nan_to_num(d), None if rng.random() < 0.1 else meas, conf)
+                assert np.isfinite(c.correction_deg).all()
+                assert (np.abs(c.correction_deg) <= 20.0).all()
+
+
+def test_reset_forgets_everything():
+    c = pid()
+    c.update(0, np.array([10.0, 10.0]), np.array([0.0, 0.0]), 1.0)
+    c.reset()
+    np.testing.assert_array_equal(c.correction_deg, 0.0)
+    np.testing.assert_array_equal(c.integrator_deg, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"kp": (0.5,)}, "ki=.*one per joint|ki=.*2 values|has 2 values"),
+        ({"ki": (1.0,)}, "ki="),
+        ({"kp": (-0.1, 0.1)}, "kp="),
+        ({"kd": (float("nan"), 0.0)}, "kd="),
+        ({"limit_deg": (-1.0, 5.0)}, "limit_deg"),
+        ({"anti_windup": "clamp"}, "anti_windup"),
+        ({"tracking_time_s": 0.0}, "tracking_time_s"),
+        ({"derivative_cutoff_hz": -1.0}, "derivative_cutoff_hz"),
+        ({"min_confidence": 2.0}, "min_confidence"),
+        ({"hold_decay_s": 0.0}, "hold_decay_s"),
+        ({"joint_limits": JointLimits(low_deg=(-90.0,), high_deg=(90.0,))}, "joint_limits"),
+    ],
+)
+def test_invalid_pid_config_is_rejected(kwargs, match):
+    with pytest.raises(EndoservoError, match=match):
+        PIDConfig(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"low_deg": (-95.0, -90.0)}, "low_deg"),
+        ({"high_deg": (90.0, 91.0)}, "high_deg"),
+        ({"low_deg": (10.0, -90.0), "high_deg": (10.0, 90.0)}, "low < high"),
+        ({"high_deg": (90.0,)}, "high_deg"),
+    ],
+)
+def test_invalid_joint_limits_are_rejected(kwargs, match):
+    with pytest.raises(EndoservoError, match=match):
+        JointLimits(**kwargs)

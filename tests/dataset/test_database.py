@@ -1,0 +1,144 @@
+"""The X^b / X^r database and the Table I pair datasets."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import endoservo.dataset.database as dbmod
+from endoservo.dataset import DatabaseConfig, build_database, load_database, paper_datasets
+from endoservo.errors import EndoservoError
+from endoservo.plant.config import EncoderConfig
+
+torch.set_num_threads(1)
+
+CFG = DatabaseConfig(step_deg=10.0, backgrounds=("colon",), image_size=32)
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dbmod.Database]:
+    root = tmp_path_factory.mktemp("db")
+    return root, build_database(CFG, root, progress=False)
+
+
+def test_shapes_and_labels(built: tuple[Path, dbmod.Database]) -> None:
+    _, db = built
+    g1, g2 = CFG.theta1_grid, CFG.theta2_grid
+    np.testing.assert_allclose(g1, [-5, 5, 15, 25, 35, 45])
+    assert g2[0] == -50 and g2[-1] == 50 and g2.size == 11
+    m = g1.size * g2.size
+    assert db.xr.shape == (m, 32, 32) and db.xr.dtype == bool
+    assert db.xb.shape == (m, 32, 32) and db.xb.dtype == bool
+    assert db.xr_labels.shape == (m, 2) and db.xb_labels.shape == (m, 2)
+    assert set(db.xb_background.tolist()) == {0}
+    nominal = np.array([(a, b) for a in g1 for b in g2])
+    np.testing.assert_allclose(db.xr_labels, nominal)
+    # X^b labels are the encoder reading of the true (grid) angle: multiples of 0.9 deg
+    np.testing.assert_allclose(db.xb_labels, EncoderConfig().quantise_deg(nominal))
+    assert not np.allclose(db.xb_labels, nominal)
+    np.testing.assert_allclose(db.xb_grid_labels, nominal)
+    # masks are non-trivial: the instrument is visible in most renders / frames
+    assert (db.xr.reshape(m, -1).any(axis=1)).mean() > 0.9
+    assert (db.xb.reshape(m, -1).any(axis=1)).mean() > 0.5
+
+
+def test_cache_reuse_does_not_render(
+    built: tuple[Path, dbmod.Database], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    root, db = built
+
+    def boom(*a: object, **k: object) -> None:
+        raise AssertionError("rendered on a cached build")
+
+    monkeypatch.setattr(dbmod, "_render_all", boom)
+    again = build_database(CFG, root, progress=False)
+    np.testing.assert_array_equal(again.xb, db.xb)
+    np.testing.assert_array_equal(again.xr, db.xr)
+    np.testing.assert_array_equal(again.xb_labels, db.xb_labels)
+    assert again.path == root / CFG.config_hash()
+    index = json.loads((again.path / "index.json").read_text())
+    assert index["config_hash"] == CFG.config_hash() and index["xr_count"] == db.xr.shape[0]
+    # a different config does not hit the cache
+    with pytest.raises(AssertionError, match="rendered"):
+        build_database(DatabaseConfig(step_deg=10.0, backgrounds=("colon",), image_size=24), root)
+
+
+def test_killed_build_leaves_nothing_trusted(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    cfg = DatabaseConfig(
+        step_deg=25.0,
+        theta1_range_deg=(0, 25),
+        theta2_range_deg=(-25, 25),
+        backgrounds=("colon",),
+        image_size=16,
+    )
+    real = dbmod._write_tensors
+    calls = []
+
+    def fail_second(path: Path, arrays: dict[str, np.ndarray]) -> str:
+        calls.append(path)
+        if len(calls) == 2:
+            raise KeyboardInterrupt("killed mid-build")
+        return real(path, arrays)
+
+    monkeypatch.setattr(dbmod, "_write_tensors", fail_second)
+    with pytest.raises(KeyboardInterrupt):
+        build_database(cfg, tmp_path, progress=False)
+    assert not (tmp_path / cfg.config_hash()).exists()
+    assert list(tmp_path.iterdir()) == []
+    # a half-written cache dir (no index) is not trusted: it is rebuilt
+    monkeypatch.setattr(dbmod, "_write_tensors", real)
+    bad = tmp_path / cfg.config_hash()
+    bad.mkdir()
+    (bad / "xb.safetensors").write_bytes(b"garbage")
+    db = build_database(cfg, tmp_path, progress=False)
+    assert db.xr.shape == (6, 16, 16)
+    # a corrupted file is detected on load
+    (bad / "xr.safetensors").write_bytes(b"garbage")
+    with pytest.raises(EndoservoError, match="corrupted"):
+        load_database(bad, cfg)
+
+
+def test_paper_datasets_ranges_and_balance(built: tuple[Path, dbmod.Database]) -> None:
+    _, db = built
+    sets = paper_datasets(db)
+    assert sorted(sets) == ["theta1", "theta2_1", "theta2_2", "theta2_3"]
+    d1 = sets["theta1"]
+    assert d1.labels.size == 2 * db.xb.shape[0] and d1.labels.mean() == 0.5
+    assert np.all(d1.x2_labels[:, 1] == 0)
+    same = d1.x1_labels[:, 0] == d1.x2_labels[:, 0]
+    np.testing.assert_array_equal(same, d1.labels == 1)
+    np.testing.assert_array_equal(d1.x1, db.xb[d1.xb_index])
+    np.testing.assert_array_equal(d1.x2, db.xr[d1.xr_index])
+    for k, (lo, hi) in enumerate(((-5, 10), (11, 30), (31, 50)), start=1):
+        d = sets[f"theta2_{k}"]
+        assert d.labels.mean() == 0.5
+        assert d.x1_labels[:, 0].min() >= lo and d.x1_labels[:, 0].max() <= hi
+        np.testing.assert_array_equal(d.x1_labels[:, 0], d.x2_labels[:, 0])
+        same = d.x1_labels[:, 1] == d.x2_labels[:, 1]
+        np.testing.assert_array_equal(same, d.labels == 1)
+    # seeded: same seed, same pairs; another seed, other false pairs
+    again = paper_datasets(db, seed=0)
+    np.testing.assert_array_equal(again["theta1"].xr_index, d1.xr_index)
+    other = paper_datasets(db, seed=1)
+    assert not np.array_equal(other["theta1"].xr_index, d1.xr_index)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"step_deg": 0.5}, "step_deg"),
+        ({"theta1_range_deg": (50, -5)}, "high < low"),
+        ({"backgrounds": ()}, "backgrounds"),
+        ({"backgrounds": ("mars",)}, "unknown"),
+        ({"image_size": 2}, "image_size"),
+    ],
+)
+def test_config_rejects_bad_values(kwargs: dict[str, object], match: str) -> None:
+    with pytest.raises(EndoservoError, match=match):
+        DatabaseConfig(**kwargs)  # type: ignore[arg-type]

@@ -1,0 +1,132 @@
+"""The four-network estimator: training, estimate, validation, save / load."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from endoservo.dataset import Database, DatabaseConfig, build_database
+from endoservo.embedding import SiameseConfig, TrainConfig
+from endoservo.errors import EndoservoError
+from endoservo.estimation import FourNetworkEstimator, PoseEstimate, train_estimator
+from endoservo.scene import EndoscopeRenderer
+
+torch.set_num_threads(1)
+
+SIZE = 32
+DB_CFG = DatabaseConfig(step_deg=10.0, backgrounds=("colon",), image_size=SIZE)
+MODEL = SiameseConfig(
+    input_size=SIZE,
+    filters=(4, 8, 8, 16, 16),
+    kernel_sizes=(3,) * 5,
+    fc_sizes=(16,),
+    feature_dim=16,
+)
+TRAIN = TrainConfig(lr=3e-3, l2_alpha=1e-3, epochs=2, batch_size=32, num_threads=1)
+
+
+@pytest.fixture(scope="module")
+def trained(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> tuple[Database, FourNetworkEstimator, Path]:
+    root = tmp_path_factory.mktemp("est")
+    db = build_database(DB_CFG, root / "db", progress=False)
+    est = train_estimator(db, MODEL, TRAIN, root / "train", progress=False)
+    return db, est, root
+
+
+@pytest.fixture(scope="module")
+def frame() -> np.ndarray:
+    return EndoscopeRenderer(DB_CFG.scene, background="colon", seed=3).render(25.0, 10.0).image
+
+
+def test_estimate_on_grid(
+    trained: tuple[Database, FourNetworkEstimator, Path], frame: np.ndarray
+) -> None:
+    _, est, root = trained
+    for name in ("theta1", "theta2_1", "theta2_2", "theta2_3"):
+        assert any((root / "train" / name).iterdir()), f"no checkpoint for {name}"
+    out = est.estimate(frame)
+    assert isinstance(out, PoseEstimate)
+    assert out.theta1_deg in DB_CFG.theta1_grid.tolist()
+    assert out.theta2_deg in DB_CFG.theta2_grid.tolist()
+    assert 0.0 < out.confidence <= 1.0 and out.ms > 0
+    # the theta2 net is chosen by theta1_hat: split index matches the estimate's range
+    k = est.split_of(out.theta1_deg)
+    lo, hi = est.theta1_splits[k]
+    assert lo <= out.theta1_deg <= hi
+    # an empty frame (no instrument) has confidence 0
+    assert est.estimate(np.zeros((480, 640, 3), np.uint8)).confidence == 0.0
+
+
+def test_feature_indexes(trained: tuple[Database, FourNetworkEstimator, Path]) -> None:
+    db, est, _ = trained
+    t1 = est.features["theta1.labels"]
+    assert np.all(t1[:, 1] == 0) and t1.shape[0] == DB_CFG.theta1_grid.size
+    for k, (lo, hi) in enumerate(est.theta1_splits, start=1):
+        lab = est.features[f"theta2_{k}.labels"]
+        assert lab[:, 0].min() >= lo and lab[:, 0].max() <= hi
+        assert est.features[f"theta2_{k}.features"].shape == (lab.shape[0], 16)
+    assert sum(est.features[f"theta2_{k}.labels"].shape[0] for k in (1, 2, 3)) == db.xr.shape[0]
+
+
+@pytest.mark.parametrize(
+    ("bad", "match"),
+    [
+        ([[1, 2, 3]], "numpy"),
+        (np.zeros((48, 64, 4), np.uint8), "3 channels"),
+        (np.zeros((48, 64), np.uint8), "3 channels"),
+        (np.zeros((0, 64, 3), np.uint8), "empty"),
+        (np.zeros((48, 64, 3), np.float32), "uint8"),
+    ],
+)
+def test_estimate_rejects_bad_input(
+    trained: tuple[Database, FourNetworkEstimator, Path], bad: object, match: str
+) -> None:
+    with pytest.raises(EndoservoError, match=match):
+        trained[1].estimate(bad)  # type: ignore[arg-type]
+
+
+def test_save_load_roundtrip(
+    trained: tuple[Database, FourNetworkEstimator, Path], frame: np.ndarray, tmp_path: Path
+) -> None:
+    _, est, _ = trained
+    est.save(tmp_path / "est")
+    meta = json.loads((tmp_path / "est" / "estimator.json").read_text())
+    assert meta["nets"] == ["theta1", "theta2_1", "theta2_2", "theta2_3"]
+    back = FourNetworkEstimator.load(tmp_path / "est")
+    a, b = est.estimate(frame), back.estimate(frame)
+    assert (a.theta1_deg, a.theta2_deg) == (b.theta1_deg, b.theta2_deg)
+    assert a.confidence == pytest.approx(b.confidence, rel=1e-6)
+
+
+def test_load_missing_or_corrupt(
+    trained: tuple[Database, FourNetworkEstimator, Path], tmp_path: Path
+) -> None:
+    with pytest.raises(EndoservoError, match="does not exist"):
+        FourNetworkEstimator.load(tmp_path / "nothing")
+    d = tmp_path / "est"
+    trained[1].save(d)
+    (d / "features.safetensors").write_bytes(b"garbage")
+    with pytest.raises(EndoservoError, match="corrupted"):
+        FourNetworkEstimator.load(d)
+    trained[1].save(d)
+    (d / "estimator.json").write_text("{not json")
+    with pytest.raises(EndoservoError, match="corrupted"):
+        FourNetworkEstimator.load(d)
+    trained[1].save(d)
+    shutil.rmtree(d / "theta2_2")
+    with pytest.raises(EndoservoError, match="does not exist"):
+        FourNetworkEstimator.load(d)
+
+
+def test_train_rejects_size_mismatch(trained: tuple[Database, FourNetworkEstimator, Path]) -> None:
+    db = trained[0]
+    model = SiameseConfig(input_size=48, filters=(4, 8), kernel_sizes=(3, 3), feature_dim=8)
+    with pytest.raises(EndoservoError, match="input_size"):
+        train_estimator(db, model, TRAIN, None, progress=False)

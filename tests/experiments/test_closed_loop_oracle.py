@@ -1,0 +1,138 @@
+"""The closed loop on the `paper` plant with an oracle estimator (true angle + noise).
+
+The oracle is a test double: it reads the plant's true state; the camera returns a blank
+image. A short sine keeps the suite fast; the assertions are the paper's claims in
+miniature: vision-pid removes most of the error at a large bend, the encoder bounds are
+ordered, and a feed-forward identified at 0° is good there and degrades at 270°.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from closed_loop_doubles import BlankCamera, OracleEstimator
+
+from endoservo.control import ModelFeedForward
+from endoservo.experiments.closed_loop import (
+    ClosedLoopConfig,
+    closed_loop_metrics,
+    run_closed_loop,
+    sine_evaluation_mask,
+)
+from endoservo.experiments.trajectories import SineTrajectory
+from endoservo.plant.profiles import load_profile
+from endoservo.plant.tsm import TendonSheathPlant
+
+#: Short test sine: 3 periods at 0.3 Hz over most of the joint ranges (10 s), with reversals
+#: as sharp as the reference sine's (amplitude·ω² of 71 and 107 deg/s²).
+TRAJ = SineTrajectory(amplitude_deg=(20.0, 30.0), offset_deg=(22.5, 0.0), frequency_hz=0.3,
+                      periods=3)  # fmt: skip
+#: Estimate noise (deg) of the oracle, as the real estimator's error on the bench.
+NOISE_DEG = 2.0
+#: Required RMSE reduction of vision-pid against no compensation.
+MIN_REDUCTION = 0.60
+
+
+@pytest.fixture(scope="module")
+def plant_config():
+    return load_profile("paper").plant
+
+
+@pytest.fixture(scope="module")
+def feedforward(plant_config):
+    return ModelFeedForward.identify(plant_config)
+
+
+@pytest.fixture(scope="module")
+def runs(plant_config, feedforward):
+    """name -> (result, metrics rows) for the trials the tests compare."""
+    out = {}
+    trials = [("none", 180.0), ("vision-pid", 180.0), ("encoder-pid-30hz", 180.0),
+              ("encoder-pid-1khz", 180.0), ("none", 0.0), ("model-ff", 0.0),
+              ("model-ff", 270.0)]  # fmt: skip
+    for name, bend in trials:
+        plant = TendonSheathPlant(plant_config, bend)
+        cfg = ClosedLoopConfig(compensator=name, seed=3)
+        comp = feedforward if name == "model-ff" else None
+        res = run_closed_loop(plant, TRAJ, cfg, compensator=comp, camera=BlankCamera(),
+                              estimator=OracleEstimator(plant, NOISE_DEG, seed=3))  # fmt: skip
+        out[(name, bend)] = (res, closed_loop_metrics(res, sine_evaluation_mask(res.t_s, TRAJ)))
+    return out
+
+
+def rmse(runs, name, bend):
+    return np.array([r["rmse_deg"] for r in runs[(name, bend)][1]])
+
+
+def test_vision_pid_removes_most_of_the_error_at_180(runs):
+    assert (
+        rmse(runs, "vision-pid", 180.0) <= (1 - MIN_REDUCTION) * rmse(runs, "none", 180.0)
+    ).all()
+
+
+def test_encoder_pid_at_1khz_is_at_least_as_good_as_at_30hz(runs):
+    assert (rmse(runs, "encoder-pid-1khz", 180.0) <= rmse(runs, "encoder-pid-30hz", 180.0)).all()
+
+
+def test_feedforward_identified_at_0_is_good_there_and_degrades_at_270(runs):
+    assert (rmse(runs, "model-ff", 0.0) < rmse(runs, "none", 0.0)).all()
+    assert (rmse(runs, "model-ff", 270.0) > rmse(runs, "model-ff", 0.0)).all()
+
+
+def test_every_run_stays_finite_and_within_the_correction_limit(runs):
+    for (name, _), (res, _rows) in runs.items():
+        assert np.isfinite(res.theta_c_deg).all(), name
+        assert np.isfinite(res.motor_deg).all(), name
+        assert (np.abs(res.theta_c_deg) <= 90.0).all(), name
+        if name != "model-ff":
+            lim = np.array(res.config.pid.limit_deg)
+            assert (np.abs(res.correction_deg) <= lim + 1e-12).all(), name
+
+
+def test_vision_run_records_the_schedule_and_the_estimates(runs):
+    res, rows = runs[("vision-pid", 180.0)]
+    sched = res.schedule
+    n = len(res.t_s)
+    np.testing.assert_array_equal(res.capture_ticks, sched.capture_ticks(n))
+    np.testing.assert_array_equal(res.delivery_ticks, res.capture_ticks + sched.latency_ticks)
+    assert sched.period_ticks == 33 and sched.latency_ticks == 10
+    hat = np.isfinite(res.theta_hat_deg[:, 0])
+    np.testing.assert_array_equal(np.flatnonzero(hat), res.capture_ticks)
+    # f changes only at delivery ticks (held in between, Eq. 9); it acts from the next tick
+    changes = np.flatnonzero(np.any(np.diff(res.correction_deg, axis=0) != 0, axis=1)) + 1
+    assert set(changes - 1) <= set(res.delivery_ticks.tolist())
+    for r in rows:
+        assert r["estimation_rmse_deg"] == pytest.approx(NOISE_DEG, rel=0.25)
+        assert r["latency_ms_p50"] is not None and r["latency_ms_p99"] >= r["latency_ms_p50"]
+    delivered = res.delivery_ticks < n  # the last frame may be due after the run ends
+    assert res.measurement == "vision" and not res.dropped.any()
+    np.testing.assert_array_equal(res.applied, delivered)
+
+
+def test_encoder_runs_also_record_vision_when_a_camera_is_given(runs):
+    res, rows = runs[("encoder-pid-30hz", 180.0)]
+    assert res.measurement == "encoder"
+    assert res.capture_ticks.size > 0 and not res.applied.any()
+    assert all(r["estimation_rmse_deg"] is not None for r in rows)
+
+
+def test_lost_and_dropped_frames_hold_the_correction_and_stay_safe(plant_config):
+    plant = TendonSheathPlant(plant_config, 180.0)
+    none = run_closed_loop(plant, TRAJ, ClosedLoopConfig(compensator="none"))
+    cfg = ClosedLoopConfig(compensator="vision-pid", frame_drop_probability=0.2, seed=5)
+    est = OracleEstimator(plant, NOISE_DEG, seed=1, lost_every=4)
+    res = run_closed_loop(plant, TRAJ, cfg, camera=BlankCamera(), estimator=est)
+    assert np.isfinite(res.theta_c_deg).all()
+    assert (np.abs(res.correction_deg) <= np.array(cfg.pid.limit_deg)).all()
+    n = res.capture_ticks.size
+    assert 0.1 * n < res.dropped.sum() < 0.3 * n
+    delivered = res.delivery_ticks < len(res.t_s)
+    lost = ~res.dropped & (res.confidence == 0.0)  # the oracle's NaN estimates
+    assert est.calls // 4 - 1 <= lost.sum() <= est.calls // 4
+    np.testing.assert_array_equal(res.applied, delivered & ~res.dropped & ~lost)
+    assert res.updates_rejected == (delivered & (res.dropped | lost)).sum()
+    assert res.updates_accepted == res.applied.sum()
+    m = sine_evaluation_mask(res.t_s, TRAJ)
+    for a, b in zip(closed_loop_metrics(res, m), closed_loop_metrics(none, m), strict=True):
+        assert a["rmse_deg"] < b["rmse_deg"]
+        assert b["estimation_rmse_deg"] is None and b["latency_ms_p50"] is None

@@ -1,0 +1,113 @@
+"""The closed-loop runner's plumbing: validation, schedule, camera, latency, results."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from closed_loop_doubles import BlankCamera, OracleEstimator, RecordingRenderer, SlowEstimator
+
+from endoservo.errors import EndoservoError
+from endoservo.experiments.closed_loop import (
+    ClosedLoopConfig,
+    SimulatedCamera,
+    build_compensator,
+    closed_loop_metrics,
+    evaluation_mask,
+    run_closed_loop,
+)
+from endoservo.experiments.master import teleop_trajectory
+from endoservo.plant.profiles import load_profile
+from endoservo.plant.tsm import TendonSheathPlant
+
+
+@pytest.fixture(scope="module")
+def plant():
+    return TendonSheathPlant(load_profile("paper").plant, 90.0)
+
+
+def short(n: int = 400, j: int = 2):
+    t = 0.001 * np.arange(1, n + 1)
+    return t, np.column_stack([10 * np.sin(2 * np.pi * t)] * j)
+
+
+def test_camera_only_gets_frame_indices_and_the_estimates_follow_the_schedule(plant):
+    cam = BlankCamera()
+    res = run_closed_loop(plant, short(), ClosedLoopConfig(), camera=cam,
+                          estimator=OracleEstimator(plant))  # fmt: skip
+    assert cam.frames == list(range(res.capture_ticks.size))
+    np.testing.assert_array_equal(res.capture_ticks, np.arange(0, 400, 33))
+    np.testing.assert_array_equal(res.delivery_ticks, res.capture_ticks + 10)
+    # noise-free oracle: θ̂ is the true angle at the capture tick
+    np.testing.assert_allclose(
+        res.theta_hat_deg[res.capture_ticks], res.theta_deg[res.capture_ticks]
+    )
+    assert not res.theta_deg.flags.writeable
+
+
+def test_measured_latency_follows_the_estimator_wall_time(plant):
+    cfg = ClosedLoopConfig(latency_s=None)
+    res = run_closed_loop(plant, short(300), cfg, camera=BlankCamera(),
+                          estimator=SlowEstimator(plant, 0.004))  # fmt: skip
+    lag = res.delivery_ticks - res.capture_ticks
+    assert (lag >= 4).all() and (lag <= 32).all()
+    expected = [res.schedule.latency_ticks_for(ms * 1e-3) for ms in res.estimate_ms]
+    np.testing.assert_array_equal(lag, expected)
+
+
+def test_simulated_camera_films_the_plant_state_with_frame_to_frame_velocity(plant):
+    renderer = RecordingRenderer()
+    cam = SimulatedCamera(renderer, plant, frame_period_s=0.033)
+    res = run_closed_loop(plant, short(), ClosedLoopConfig(), camera=cam,
+                          estimator=OracleEstimator(plant))  # fmt: skip
+    calls = np.array(renderer.calls)
+    ticks = res.capture_ticks
+    np.testing.assert_allclose(calls[:, :2], res.theta_deg[ticks])
+    np.testing.assert_allclose(calls[1:, 2:4], np.diff(res.theta_deg[ticks], axis=0) / 0.033)
+    np.testing.assert_array_equal(calls[:, 4], np.arange(len(ticks)))
+    with pytest.raises(EndoservoError, match="theta_deg"):
+        SimulatedCamera(renderer, object())
+
+
+def test_teleop_trajectory_runs_closed_loop_and_reports_progress(plant):
+    seen = []
+    traj = teleop_trajectory(1.5, 0.001, seed=2)
+    res = run_closed_loop(plant, traj, ClosedLoopConfig(compensator="encoder-pid-1khz"),
+                          progress=lambda d, n: seen.append((d, n)))  # fmt: skip
+    assert seen == [(1000, 1500), (1500, 1500)]
+    assert res.updates_accepted == 1500 and res.capture_ticks.size == 0
+    rows = closed_loop_metrics(res, evaluation_mask(res.t_s, 0.5))
+    assert [r["joint"] for r in rows] == [1, 2]
+    assert rows[0]["estimation_rmse_deg"] is None
+    assert set(res.columns()) >= {"t_s", "theta1_d_deg", "theta2_hat_deg", "f2_deg"}
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [({"compensator": "pid"}, "compensator"), ({"latency_s": 0.05}, "latency_s"),
+     ({"vision_rate_hz": 400.0}, "does not divide"),
+     ({"frame_drop_probability": 1.5}, "frame_drop_probability"), ({"seed": -1}, "seed")],
+)  # fmt: skip
+def test_invalid_config_is_rejected(kwargs, match):
+    with pytest.raises(EndoservoError, match=match):
+        ClosedLoopConfig(**kwargs)
+
+
+def test_invalid_runs_are_rejected(plant):
+    t, d = short()
+    with pytest.raises(EndoservoError, match="needs a camera and an estimator"):
+        run_closed_loop(plant, (t, d), ClosedLoopConfig())
+    with pytest.raises(EndoservoError, match="not sampled"):
+        run_closed_loop(plant, (2 * t, d), ClosedLoopConfig(compensator="none"))
+    with pytest.raises(EndoservoError, match=r"\(T, 2\)"):
+        run_closed_loop(plant, short(j=1), ClosedLoopConfig(compensator="none"))
+    bad = d.copy()
+    bad[5, 1] = np.nan
+    with pytest.raises(EndoservoError, match="NaN"):
+        run_closed_loop(plant, (t, bad), ClosedLoopConfig(compensator="none"))
+    with pytest.raises(EndoservoError, match="does not match"):
+        run_closed_loop(plant, (t, d), ClosedLoopConfig(compensator="none", control_rate_hz=500))
+    with pytest.raises(EndoservoError, match="plant_config"):
+        build_compensator(ClosedLoopConfig(compensator="model-ff"), 2)
+    res = run_closed_loop(plant, (t, d), ClosedLoopConfig(compensator="none"))
+    with pytest.raises(EndoservoError, match="evaluated_mask"):
+        closed_loop_metrics(res, np.ones(3, bool))

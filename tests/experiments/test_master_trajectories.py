@@ -1,0 +1,76 @@
+"""Master trajectories: the simulated tele-operator and recorded master CSVs."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from endoservo.errors import EndoservoError
+from endoservo.experiments.master import load_master_csv, teleop_trajectory
+
+#: Fraction of the signal's energy allowed above the band (the blend-in leaks a little).
+MAX_OUT_OF_BAND_ENERGY = 0.02
+
+
+def test_teleop_is_seeded_smooth_band_limited_and_within_range():
+    t, th = teleop_trajectory(60.0, 0.001, seed=4)
+    assert th.shape == (60_000, 2) and t[0] == pytest.approx(0.001)
+    _, th2 = teleop_trajectory(60.0, 0.001, seed=4)
+    np.testing.assert_array_equal(th, th2)
+    assert not np.allclose(th, teleop_trajectory(60.0, 0.001, seed=5)[1])
+    assert (th[:, 0] >= -5).all() and (th[:, 0] <= 50).all()
+    assert (th[:, 1] >= -50).all() and (th[:, 1] <= 50).all()
+    assert np.abs(th[0]).max() < 1e-3  # from rest at 0
+    spec = np.abs(np.fft.rfft(th - th.mean(axis=0), axis=0)) ** 2
+    freq = np.fft.rfftfreq(len(t), 0.001)
+    assert (spec[freq > 0.55].sum(axis=0) / spec.sum(axis=0) < MAX_OUT_OF_BAND_ENERGY).all()
+    # non-periodic: the later half is not a repeat of the first
+    half = len(t) // 2
+    assert np.abs(th[:half] - th[half : 2 * half]).max() > 5.0
+
+
+def test_teleop_rejects_bad_arguments():
+    with pytest.raises(EndoservoError, match="duration_s"):
+        teleop_trajectory(0.0)
+    with pytest.raises(EndoservoError, match="low < high"):
+        teleop_trajectory(5.0, ranges=((10.0, 0.0), (-50.0, 50.0)))
+    with pytest.raises(EndoservoError, match="max_frequency_hz"):
+        teleop_trajectory(5.0, max_frequency_hz=0.0)
+
+
+def write(tmp_path, text: str):
+    p = tmp_path / "master.csv"
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+def test_master_csv_is_resampled_onto_the_control_grid(tmp_path):
+    p = write(tmp_path, "t_s,theta1_deg,theta2_deg\n10.0,0,0\n10.1,10,-20\n10.3,10,20\n")
+    t, th = load_master_csv(p, dt_s=0.01)
+    np.testing.assert_allclose(t, 0.01 * np.arange(1, 31))
+    np.testing.assert_allclose(th[4], [5.0, -10.0])  # t = 0.05 s after the start
+    np.testing.assert_allclose(th[-1], [10.0, 20.0])
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("time,theta1_deg,theta2_deg\n0,0,0\n1,0,0\n", "header"),
+        ("t_s,theta1_deg,theta2_deg\n0,0,0\n1,0,0\n0.5,0,0\n", "row 3: t_s=0.5 does not increase"),
+        ("t_s,theta1_deg,theta2_deg\n0,0,0\n0,1,1\n", "does not increase"),
+        ("t_s,theta1_deg,theta2_deg\n0,0,0\n1,0,60\n", "row 2: theta2_deg=60 is out of range"),
+        ("t_s,theta1_deg,theta2_deg\n0,-6,0\n1,0,0\n", "theta1_deg=-6 is out of range"),
+        ("t_s,theta1_deg,theta2_deg\n0,0,0\n1,abc,0\n", "'abc' is not a finite number"),
+        ("t_s,theta1_deg,theta2_deg\n0,0,0\n1,nan,0\n", "not a finite number"),
+        ("t_s,theta1_deg,theta2_deg\n0,0,0\n1,0\n", "2 cells"),
+        ("t_s,theta1_deg,theta2_deg\n0,0,0\n", ">= 2"),
+    ],
+)
+def test_bad_master_csv_is_rejected_with_a_clear_error(tmp_path, text, match):
+    with pytest.raises(EndoservoError, match=match):
+        load_master_csv(write(tmp_path, text))
+
+
+def test_missing_master_csv(tmp_path):
+    with pytest.raises(EndoservoError, match="does not exist"):
+        load_master_csv(tmp_path / "nope.csv")
