@@ -1,11 +1,15 @@
 """Named presets (``quick``, ``default``, ``paper``) and the cached pose model they build.
 
 A preset fixes the database grid, the networks and their training, and the size of the
-evaluations. ``paper`` is the paper's setup exactly (1° grid, 100×100 input, the authors'
-32-64-128-256-256 net, Adam at 1e-5 decayed ×0.96 per epoch, batch 200). ``default``
-is sized to finish the whole pose pipeline on a 2-core laptop CPU in under 20 minutes:
-a 2° training grid, 64×64 masks, a 16-32-64-64-128 net and a larger learning rate (1e-5
-does not converge in a few epochs). ``quick`` is for tests and CI.
+evaluations. ``paper`` is the paper's setup exactly (1° grid over Table I's ranges, 100×100 input,
+the authors' 32-64-128-256-256 net, Adam at 1e-5 decayed ×0.96 per epoch, batch 200).
+``default`` is sized to finish the whole pose pipeline on a 2-core laptop CPU in under
+20 minutes: a 2° training grid, 64×64 masks, a 16-32-64-64-128 net and a larger learning
+rate (1e-5 does not converge in a few epochs). Its database also reaches 6–7° beyond
+Table I's ranges (θ1 ∈ [−12°, 56°], θ2 ∈ [−56°, 56°]): under compensation the joint
+overshoots the desired range at the reversals, and an estimator whose database stops at
+the range's edge reports the edge there, so the compensator cannot see the overshoot.
+``quick`` is for tests and CI.
 
 Models are cached under ``$ENDOSERVO_CACHE`` (default ``./.cache/endoservo``) in a
 directory named by a hash of everything that determines them, so an identical second run
@@ -24,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from endoservo.dataset import Database, DatabaseConfig, build_database
+from endoservo.dataset import PAPER_THETA1_SPLITS, Database, DatabaseConfig, build_database
 from endoservo.embedding import SiameseConfig, TrainConfig
 from endoservo.errors import EndoservoError, check_choice, check_positive
 from endoservo.estimation import FourNetworkEstimator, train_estimator
@@ -52,6 +56,8 @@ class PosePreset:
         Fraction of the training images X^b re-estimated for Fig. 7(a) (1 = all).
     segmentation_step_deg
         Grid step of the segmentation IoU evaluation, deg.
+    theta1_splits
+        The θ1 ranges (deg, inclusive) of the three θ2 networks (Table I).
     """
 
     name: str
@@ -61,6 +67,7 @@ class PosePreset:
     eval_duration_s: float
     eval_training_fraction: float = 1.0
     segmentation_step_deg: float = 10.0
+    theta1_splits: tuple[tuple[float, float], ...] = PAPER_THETA1_SPLITS
 
     def __post_init__(self) -> None:
         check_positive("eval_duration_s", self.eval_duration_s)
@@ -79,6 +86,7 @@ class PosePreset:
                 "database": self.database.config_hash(),
                 "model": dataclasses.asdict(self.model),
                 "train": dataclasses.asdict(self.train),
+                "theta1_splits": self.theta1_splits,
             },
             sort_keys=True,
             default=str,
@@ -99,7 +107,13 @@ def _presets() -> dict[str, PosePreset]:
     )
     default = PosePreset(
         name="default",
-        database=DatabaseConfig(step_deg=2.0, image_size=64),
+        database=DatabaseConfig(
+            step_deg=2.0,
+            image_size=64,
+            theta1_range_deg=(-12.0, 56.0),
+            theta2_range_deg=(-56.0, 56.0),
+        ),
+        theta1_splits=((-12.0, 10.0), (11.0, 30.0), (31.0, 56.0)),
         model=SiameseConfig(
             input_size=64, filters=(16, 32, 64, 64, 128), fc_sizes=(128,), feature_dim=64
         ),
@@ -161,7 +175,14 @@ def ensure_model(
         return FourNetworkEstimator.load(target), target, False
     db = ensure_database(preset, root, progress)
     ckpt = root / "checkpoints" / target.name
-    est = train_estimator(db, preset.model, preset.train, ckpt, progress=progress)
+    est = train_estimator(
+        db,
+        preset.model,
+        preset.train,
+        ckpt,
+        theta1_splits=preset.theta1_splits,
+        progress=progress,
+    )
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
     try:
