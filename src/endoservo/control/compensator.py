@@ -141,9 +141,12 @@ class PIDConfig:
     derivative_cutoff_hz
         Cut-off of the first-order low-pass on the derivative (Hz); ``None``: unfiltered.
     min_confidence
-        Estimates with a lower confidence are rejected. The default rejects the pose
-        estimator's "no instrument found" (confidence 0) and little else; 0 accepts every
-        finite estimate.
+        Estimates with a lower confidence are rejected. The default, 0.5, keeps the pose
+        estimator's in-distribution frames (their confidence has p10 ≈ 0.75 on the built-in
+        backgrounds) and rejects "no instrument found" (0) and the far-from-every-render
+        features of a frame it cannot read (an unseen background: median ≈ 0.004), so
+        that the loop falls back towards open loop instead of chasing wrong estimates.
+        0 accepts every finite estimate.
     hold_decay_s
         Time constant (s) of the decay of the held correction while estimates are rejected;
         ``None`` holds it unchanged.
@@ -169,7 +172,7 @@ class PIDConfig:
     anti_windup: str = "conditional"
     tracking_time_s: float | None = None
     derivative_cutoff_hz: float | None = None
-    min_confidence: float = 0.01
+    min_confidence: float = 0.5
     hold_decay_s: float | None = 1.0
     joint_limits: JointLimits | None = None
 
