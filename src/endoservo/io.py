@@ -66,3 +66,39 @@ def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> Path:
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically."""
     return atomic_write(path, lambda p: p.write_bytes(data))
+
+
+def read_format_record(path: str | os.PathLike[str], fmt: str, version: int, missing: str) -> dict:
+    """Read a JSON metadata file of a known format, with clear errors.
+
+    Parameters
+    ----------
+    path
+        The JSON file.
+    fmt, version
+        The expected ``format`` and ``format_version`` fields.
+    missing
+        What the file's absence means, appended to the "does not exist" message.
+
+    Raises
+    ------
+    EndoservoError
+        If the file is missing, is not valid JSON, or has another format or version.
+    """
+    from endoservo.errors import EndoservoError
+
+    p = Path(path)
+    if not p.is_file():
+        raise EndoservoError(f"{p} does not exist; {missing}")
+    try:
+        record = json.loads(p.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise EndoservoError(f"{p} is corrupted: not valid JSON ({exc})") from None
+    if not isinstance(record, dict) or record.get("format") != fmt:
+        raise EndoservoError(f"{p} is corrupted: not an {fmt} file")
+    if record.get("format_version") != version:
+        raise EndoservoError(
+            f"{p} has format_version {record.get('format_version')!r}; this endoservo reads "
+            f"{version}"
+        )
+    return record

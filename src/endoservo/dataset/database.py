@@ -55,6 +55,7 @@ from safetensors.numpy import save as st_save
 
 from endoservo import __version__
 from endoservo.errors import EndoservoError, check_finite, check_int, check_range
+from endoservo.io import read_format_record
 from endoservo.plant.config import EncoderConfig
 from endoservo.scene import BUILTIN_BACKGROUNDS, CadRenderer, EndoscopeRenderer, SceneConfig
 from endoservo.vision import SegmentationConfig, segment
@@ -278,16 +279,9 @@ def load_database(directory: str | Path, config: DatabaseConfig) -> Database:
     """
     directory = Path(directory)
     index_path = directory / _INDEX
-    if not index_path.is_file():
-        raise EndoservoError(f"{index_path} does not exist; not a built database")
-    try:
-        record = json.loads(index_path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise EndoservoError(f"{index_path} is corrupted: not valid JSON ({exc})") from None
-    if not isinstance(record, dict) or record.get("format") != DATABASE_FORMAT:
-        raise EndoservoError(f"{index_path} is not an {DATABASE_FORMAT} index")
-    if record.get("format_version") != _FORMAT_VERSION:
-        raise EndoservoError(f"{index_path} has an unsupported format_version")
+    record = read_format_record(
+        index_path, DATABASE_FORMAT, _FORMAT_VERSION, "not a built database"
+    )
     if record.get("config_hash") != config.config_hash():
         raise EndoservoError(f"{index_path} was built for another config")
     try:

@@ -24,7 +24,6 @@ image size and the SHA-256 of the features file).
 from __future__ import annotations
 
 import hashlib
-import json
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -53,7 +52,7 @@ from endoservo.embedding import (
     train_siamese,
 )
 from endoservo.errors import EndoservoError, check_positive
-from endoservo.io import write_bytes_atomic, write_json_atomic
+from endoservo.io import read_format_record, write_bytes_atomic, write_json_atomic
 from endoservo.retrieval import make_index
 from endoservo.vision import SegmentationConfig, segment
 
@@ -238,8 +237,9 @@ class FourNetworkEstimator:
         t_seg = time.perf_counter()
         est = self.estimate_mask(mask)
         self.last_stage_ms = {"segmentation": (t_seg - t0) * 1e3, **self.last_stage_ms}
-        return PoseEstimate(est.theta1_deg, est.theta2_deg, est.confidence,
-                            (time.perf_counter() - t0) * 1e3)  # fmt: skip
+        return PoseEstimate(
+            est.theta1_deg, est.theta2_deg, est.confidence, (time.perf_counter() - t0) * 1e3
+        )
 
     def estimate_mask(self, mask: np.ndarray) -> PoseEstimate:
         """Estimate the joint angles from a binary mask already at the nets' input size.
@@ -320,16 +320,9 @@ class FourNetworkEstimator:
         if not directory.is_dir():
             raise EndoservoError(f"estimator directory {directory} does not exist")
         meta = directory / _META
-        if not meta.is_file():
-            raise EndoservoError(f"{meta} does not exist; not a saved estimator")
-        try:
-            record = json.loads(meta.read_text(encoding="utf-8"))
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise EndoservoError(f"{meta} is corrupted: not valid JSON ({exc})") from None
-        if not isinstance(record, dict) or record.get("format") != ESTIMATOR_FORMAT:
-            raise EndoservoError(f"{meta} is corrupted: not an {ESTIMATOR_FORMAT} file")
-        if record.get("format_version") != _FORMAT_VERSION:
-            raise EndoservoError(f"{meta} has an unsupported format_version")
+        record = read_format_record(
+            meta, ESTIMATOR_FORMAT, _FORMAT_VERSION, "not a saved estimator"
+        )
         try:
             nets = [load_model(directory / str(name))[0] for name in record["nets"]]
             feat_path = directory / _FEATURES

@@ -35,7 +35,7 @@ from scipy.spatial import cKDTree
 
 from endoservo import __version__
 from endoservo.errors import EndoservoError, check_int
-from endoservo.io import write_bytes_atomic, write_json_atomic
+from endoservo.io import read_format_record, write_bytes_atomic, write_json_atomic
 
 __all__ = [
     "BruteForceIndex",
@@ -451,17 +451,9 @@ def load_index(
     for p in (meta_path, tensors_path):
         if not p.is_file():
             raise EndoservoError(f"{p} does not exist; expected an index saved by save_index")
-    try:
-        record = json.loads(meta_path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise EndoservoError(f"{meta_path} is corrupted: not valid JSON ({exc})") from None
-    if not isinstance(record, dict) or record.get("format") != _FORMAT:
-        raise EndoservoError(f"{meta_path} is not an {_FORMAT} file")
-    if record.get("format_version") != _FORMAT_VERSION:
-        raise EndoservoError(
-            f"{meta_path} has format_version {record.get('format_version')!r}; "
-            f"this endoservo reads version {_FORMAT_VERSION}"
-        )
+    record = read_format_record(
+        meta_path, _FORMAT, _FORMAT_VERSION, "expected an index saved by save_index"
+    )
     blob = tensors_path.read_bytes()
     if hashlib.sha256(blob).hexdigest() != record.get("tensors_sha256"):
         raise EndoservoError(
