@@ -68,17 +68,43 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
     return atomic_write(path, lambda p: p.write_bytes(data))
 
 
-def read_format_record(path: str | os.PathLike[str], fmt: str, version: int, missing: str) -> dict:
-    """Read a JSON metadata file of a known format, with clear errors.
+def read_json(
+    path: str | os.PathLike[str], what: str | None = None, missing: str | None = None
+) -> dict[str, Any]:
+    """Read a JSON object from ``path``, with clear errors.
 
     Parameters
     ----------
     path
         The JSON file.
-    fmt, version
-        The expected ``format`` and ``format_version`` fields.
+    what
+        Names the file in the messages ("the {what} is not valid JSON").
     missing
-        What the file's absence means, appended to the "does not exist" message.
+        What the file's absence means, for the "does not exist" message (default:
+        "expected the {what}").
+
+    Raises
+    ------
+    EndoservoError
+        If the file is missing, is not valid JSON, or holds no JSON object.
+    """
+    from endoservo.errors import EndoservoError
+
+    p = Path(path)
+    if not p.is_file():
+        raise EndoservoError(f"{p} does not exist; {missing or f'expected the {what}'}")
+    subject = f"the {what} is " if what else ""
+    try:
+        obj = json.loads(p.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise EndoservoError(f"{p} is corrupted: {subject}not valid JSON ({exc})") from None
+    if not isinstance(obj, dict):
+        raise EndoservoError(f"{p} is corrupted: {subject}not a JSON object")
+    return obj
+
+
+def read_format_record(path: str | os.PathLike[str], fmt: str, version: int, missing: str) -> dict:
+    """Read a JSON metadata file of a known ``format`` and ``format_version``.
 
     Raises
     ------
@@ -88,13 +114,8 @@ def read_format_record(path: str | os.PathLike[str], fmt: str, version: int, mis
     from endoservo.errors import EndoservoError
 
     p = Path(path)
-    if not p.is_file():
-        raise EndoservoError(f"{p} does not exist; {missing}")
-    try:
-        record = json.loads(p.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise EndoservoError(f"{p} is corrupted: not valid JSON ({exc})") from None
-    if not isinstance(record, dict) or record.get("format") != fmt:
+    record = read_json(p, missing=missing)
+    if record.get("format") != fmt:
         raise EndoservoError(f"{p} is corrupted: not an {fmt} file")
     if record.get("format_version") != version:
         raise EndoservoError(

@@ -33,14 +33,13 @@ from safetensors.torch import save as st_save
 from endoservo import __version__
 from endoservo.embedding.model import SiameseConfig, SiameseNet, architecture_hash
 from endoservo.errors import EndoservoError
-from endoservo.io import write_bytes_atomic, write_json_atomic
+from endoservo.io import read_json, write_bytes_atomic, write_json_atomic
 
 __all__ = [
     "MODEL_FORMAT",
     "load_model",
     "load_tensors",
     "pack_state",
-    "read_json",
     "save_model",
     "save_tensors",
     "unpack_state",
@@ -102,19 +101,6 @@ def _header(path: Path) -> dict[str, str]:
             return dict(f.metadata() or {})
     except (SafetensorError, ValueError, OSError) as exc:
         raise EndoservoError(f"{path} is corrupted: not a valid safetensors file ({exc})") from None
-
-
-def read_json(path: Path, what: str) -> dict[str, Any]:
-    """Read a JSON object from ``path``; ``what`` names the file in error messages."""
-    if not path.is_file():
-        raise EndoservoError(f"{path} does not exist; expected the {what}")
-    try:
-        obj = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise EndoservoError(f"{path} is corrupted: the {what} is not valid JSON ({exc})") from None
-    if not isinstance(obj, dict):
-        raise EndoservoError(f"{path} is corrupted: the {what} is not a JSON object")
-    return obj
 
 
 def pack_state(obj: Any, prefix: str) -> tuple[Any, dict[str, torch.Tensor]]:

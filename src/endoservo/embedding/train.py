@@ -37,14 +37,13 @@ from endoservo import __version__
 from endoservo.embedding.checkpoint import (
     load_tensors,
     pack_state,
-    read_json,
     save_tensors,
     unpack_state,
 )
 from endoservo.embedding.loss import contrastive_loss, l2_penalty
 from endoservo.embedding.model import SiameseConfig, SiameseNet, architecture_hash
 from endoservo.errors import EndoservoError, check_choice, check_int, check_positive, check_range
-from endoservo.io import write_json_atomic
+from endoservo.io import read_json, write_json_atomic
 
 __all__ = ["EpochInfo", "TrainConfig", "TrainResult", "train_siamese"]
 
