@@ -124,9 +124,16 @@ def wire_length_b_mm(theta_deg: ArrayLike, config: KinematicsConfig) -> FloatArr
 def delta_wire_lengths_mm(
     theta_deg: ArrayLike, config: KinematicsConfig
 ) -> tuple[FloatArray, FloatArray]:
-    """Eq. 3-4: wire variations (ΔL_a, ΔL_b) = (L_a − 2B, L_b − 2B) in mm."""
-    two_b = 2.0 * config.hole_height_mm
-    return wire_length_a_mm(theta_deg, config) - two_b, wire_length_b_mm(theta_deg, config) - two_b
+    """Eq. 3-4: wire variations (ΔL_a, ΔL_b) = (L_a − 2B, L_b − 2B) in mm.
+
+    Both come from one sine and one cosine: L_b(θ) = L_a(−θ) only flips the sine term.
+    This runs at every 1 kHz control tick.
+    """
+    half = 0.5 * _angles_rad(theta_deg)
+    r, b, d = config.rolling_radius_mm, config.hole_height_mm, config.hole_offset_mm
+    common = 2.0 * r - 2.0 * (r - b) * np.cos(half) - 2.0 * b
+    arm = 2.0 * d * np.sin(half)
+    return common - arm, common + arm
 
 
 def wire_length_slopes_mm_per_rad(
