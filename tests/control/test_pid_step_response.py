@@ -63,7 +63,7 @@ def test_step_response_matches_the_discrete_closed_form():
     plant = GainPlant(g)
     pid = PIDConfig(kp=(kp, kp), ki=(ki, ki), kd=(0.0, 0.0), limit_deg=(80.0, 80.0),
                     joint_limits=JointLimits())  # fmt: skip
-    cfg = ClosedLoopConfig(compensator="encoder-pid-1khz", encoder_pid=pid)
+    cfg = ClosedLoopConfig(compensator="encoder-pid-1khz", encoder_pid_1khz=pid)
     t = 0.001 * np.arange(1, n + 1)
     res = run_closed_loop(plant, (t, np.tile(r, (n, 1))), cfg)
     for j in range(2):
@@ -80,7 +80,7 @@ def test_pure_integral_step_response_is_geometric():
     plant = GainPlant(g, n_joints=1)
     pid = PIDConfig(kp=(0.0,), ki=(ki,), kd=(0.0,), limit_deg=(50.0,),
                     joint_limits=JointLimits(low_deg=(-90.0,), high_deg=(90.0,)))  # fmt: skip
-    cfg = ClosedLoopConfig(compensator="encoder-pid-1khz", encoder_pid=pid)
+    cfg = ClosedLoopConfig(compensator="encoder-pid-1khz", encoder_pid_1khz=pid)
     t = 0.001 * np.arange(1, n + 1)
     res = run_closed_loop(plant, (t, np.full((n, 1), r)), cfg)
     e = r * (1 - g) * (1 - g * ki * 0.001) ** np.arange(n)

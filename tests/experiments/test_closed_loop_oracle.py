@@ -84,9 +84,11 @@ def test_every_run_stays_finite_and_within_the_correction_limit(runs):
         assert np.isfinite(res.theta_c_deg).all(), name
         assert np.isfinite(res.motor_deg).all(), name
         assert (np.abs(res.theta_c_deg) <= 90.0).all(), name
-        if name != "model-ff":
-            lim = np.array(res.config.pid.limit_deg)
-            assert (np.abs(res.correction_deg) <= lim + 1e-12).all(), name
+        pid = res.config.feedback_pid()
+        if pid is not None:
+            assert (np.abs(res.correction_deg) <= np.array(pid.limit_deg) + 1e-12).all(), name
+        elif name == "none":
+            assert (res.correction_deg == 0.0).all()
 
 
 def test_vision_run_records_the_schedule_and_the_estimates(runs):

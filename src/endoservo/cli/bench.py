@@ -72,7 +72,8 @@ def bench_loop(
     from endoservo.plant.tsm import TendonSheathPlant
     from endoservo.scene import EndoscopeRenderer, SceneConfig
 
-    torch.set_num_threads(1)
+    # The loop uses every core torch is given, as `endoservo run` and `experiment` do:
+    # the estimate is on the critical path of each frame (the next frame needs its f).
     est, _ = pose.load_estimator(model, preset)
     plant = TendonSheathPlant(load_profile("paper").plant, 180.0)
     renderer = EndoscopeRenderer(SceneConfig(), background="colon", seed=0)
@@ -80,5 +81,6 @@ def bench_loop(
         plant, SimulatedCamera(renderer, plant), est, duration_s=duration_s
     )
     renderer.close()
+    figures["torch_threads"] = torch.get_num_threads()
     _print("closed loop with vision (render + estimate + plant + compensator)", figures)
     maybe_write_json(json_path, figures)

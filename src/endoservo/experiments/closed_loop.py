@@ -54,6 +54,11 @@ COMPENSATORS = ("none", "vision-pid", "encoder-pid-30hz", "encoder-pid-1khz", "m
 #: Compensators that measure the vision estimate / the encoder.
 VISION_COMPENSATORS = ("vision-pid",)
 ENCODER_COMPENSATORS = ("encoder-pid-30hz", "encoder-pid-1khz")
+#: Gains of the encoder-pid-1khz bound: a grid search on the ``paper`` plant (reference
+#: sine, bends 0/90/180/270, exact encoder at 1 kHz) over Kp ∈ {3, 10, 20}, Ki ∈ {20, 40,
+#: 100}/s and limit ∈ {20, 25}°, minimising the worst hysteresis size. With them the bound
+#: leaves 1.4-4.7° everywhere but θ2 at 270° (10.5°), against 3.2-15.4° with the 30 Hz gains.
+ENCODER_1KHZ_PID = PIDConfig(kp=(10.0, 10.0), ki=(40.0, 40.0), limit_deg=(25.0, 25.0))
 #: Joint speed passed to a renderer for motion blur is clipped to this (deg/s).
 MAX_BLUR_SPEED_DEG_S = 1000.0
 
@@ -210,9 +215,13 @@ class ClosedLoopConfig:
     compensator
         One of :data:`COMPENSATORS`.
     pid
-        Gains of vision-pid (and of the encoder PIDs when ``encoder_pid`` is None).
+        Gains of vision-pid (and of encoder-pid-30hz when ``encoder_pid`` is None).
     encoder_pid
-        Gains of encoder-pid-30hz / encoder-pid-1khz; ``None``: ``pid``.
+        Gains of encoder-pid-30hz; ``None``: ``pid`` (it runs at the vision rate, as
+        vision-pid does, so the same gains suit it).
+    encoder_pid_1khz
+        Gains of encoder-pid-1khz; default :data:`ENCODER_1KHZ_PID`. A bound must be tuned
+        for its own rate: the 30 Hz gains leave most of what a 1 kHz loop can do unused.
     feedforward
         Identification and smoothing of model-ff.
     control_rate_hz, vision_rate_hz
@@ -233,6 +242,7 @@ class ClosedLoopConfig:
     compensator: str = "vision-pid"
     pid: PIDConfig = field(default_factory=PIDConfig)
     encoder_pid: PIDConfig | None = None
+    encoder_pid_1khz: PIDConfig = field(default_factory=lambda: ENCODER_1KHZ_PID)
     feedforward: FeedForwardConfig = field(default_factory=FeedForwardConfig)
     control_rate_hz: float = 1000.0
     vision_rate_hz: float = 30.0
@@ -248,6 +258,8 @@ class ClosedLoopConfig:
             raise EndoservoError(f"pid={self.pid!r} is not a PIDConfig")
         if self.encoder_pid is not None and not isinstance(self.encoder_pid, PIDConfig):
             raise EndoservoError(f"encoder_pid={self.encoder_pid!r} is not a PIDConfig")
+        if not isinstance(self.encoder_pid_1khz, PIDConfig):
+            raise EndoservoError(f"encoder_pid_1khz={self.encoder_pid_1khz!r} is not a PIDConfig")
         if not isinstance(self.feedforward, FeedForwardConfig):
             raise EndoservoError(f"feedforward={self.feedforward!r} is not a FeedForwardConfig")
         self.schedule()  # validates the rates and the latency
@@ -263,6 +275,17 @@ class ClosedLoopConfig:
         if self.compensator == "encoder-pid-30hz":
             return make_schedule(c, v, 0.0)
         return make_schedule(c, v, self.latency_s or 0.0)
+
+    def feedback_pid(self) -> PIDConfig | None:
+        """The gains (and the limit on f) of the compensator; ``None`` for none / model-ff."""
+        name = self.compensator
+        if name in VISION_COMPENSATORS:
+            return self.pid
+        if name == "encoder-pid-1khz":
+            return self.encoder_pid_1khz
+        if name == "encoder-pid-30hz":
+            return self.encoder_pid or self.pid
+        return None
 
     def vision_schedule(self) -> MultiRateSchedule:
         """The camera's schedule (with the configured latency)."""
@@ -292,7 +315,9 @@ def build_compensator(
         if plant_config is None:
             raise EndoservoError("compensator='model-ff' needs plant_config to identify its model")
         return ModelFeedForward.identify(plant_config, config.feedforward)
-    pid = config.pid if name in VISION_COMPENSATORS else (config.encoder_pid or config.pid)
+    pid = config.feedback_pid()
+    if pid is None:  # pragma: no cover - COMPENSATORS and feedback_pid() disagree
+        raise EndoservoError(f"compensator={name!r} has no gains")
     if pid.n_joints != n_joints:
         raise EndoservoError(
             f"the PID gains have {pid.n_joints} joints but the plant has {n_joints}; "
