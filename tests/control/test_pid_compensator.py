@@ -143,6 +143,56 @@ def test_garbage_estimates_never_produce_nan_or_exceed_the_limits():
                 assert (np.abs(c.correction_deg) <= 20.0).all()
 
 
+GATE = {"max_joint_speed_deg_s": 100.0, "gate_margin_deg": 2.0}
+#: The gate's bound one frame after the reference: 2 + 100 deg/s · 0.033 s.
+BOUND_1_DEG = 2.0 + 100.0 * H_S
+
+
+def test_rate_gate_rejects_an_implausible_jump_and_keeps_the_reference():
+    c = pid(**GATE)
+    d = np.array([0.0, 0.0])
+    assert c.update(0, d, np.array([1.0, 1.0]), 1.0)
+    f_before = c.correction_deg.copy()
+    jump = np.array([1.0, 1.0 + BOUND_1_DEG + 0.01])  # one joint just past the bound
+    assert not c.update(P, d, jump, 1.0)
+    np.testing.assert_array_equal(c.correction_deg, f_before)
+    assert c.gated == 1 and c.rejected == 1
+    # the reference is still the frame at tick 0: two frames later the bound has grown
+    assert c.update(3 * P, d, np.array([1.0, 1.0 + 2.0 + 100.0 * 3 * H_S - 0.01]), 1.0)
+
+
+def test_rate_gate_accepts_a_jump_the_next_estimate_confirms():
+    c = pid(**GATE)
+    d = np.array([0.0, 0.0])
+    assert c.update(0, d, np.array([0.0, 0.0]), 1.0)
+    assert not c.update(P, d, np.array([30.0, 0.0]), 1.0)
+    assert c.update(2 * P, d, np.array([30.0 + BOUND_1_DEG - 0.01, 0.0]), 1.0)  # confirmed
+    assert c.update(3 * P, d, np.array([31.0, 0.0]), 1.0)  # the new reference
+    assert c.gated == 1
+
+
+def test_rate_gate_rejects_scattered_estimates_and_falls_back_to_open_loop():
+    c = pid(**GATE, hold_decay_s=0.1)
+    d = np.array([10.0, 10.0])
+    assert c.update(0, d, np.array([0.0, 0.0]), 1.0)
+    assert np.abs(c.correction_deg).min() > 0.0
+    scatter = [40.0, -40.0, 30.0, -30.0, 20.0, -45.0]
+    for i, v in enumerate(scatter, start=1):
+        assert not c.update(i * P, d, np.array([v, -v]), 1.0)
+    assert c.gated == len(scatter)
+    # each rejection decays f by exp(-0.033/0.1): after six, about 14 % is left
+    np.testing.assert_allclose(
+        c.correction_deg, (0.5 + 2.0 * H_S) * 10.0 * math.exp(-6 * H_S / 0.1), rtol=1e-9
+    )
+
+
+def test_without_the_rate_gate_any_finite_jump_is_accepted():
+    c = pid(max_joint_speed_deg_s=None)
+    assert c.update(0, np.zeros(2), np.zeros(2), 1.0)
+    assert c.update(P, np.zeros(2), np.array([80.0, -80.0]), 1.0)
+    assert c.gated == 0
+
+
 def test_reset_forgets_everything():
     c = pid()
     c.update(0, np.array([10.0, 10.0]), np.array([0.0, 0.0]), 1.0)
@@ -164,6 +214,8 @@ def test_reset_forgets_everything():
         ({"derivative_cutoff_hz": -1.0}, "derivative_cutoff_hz"),
         ({"min_confidence": 2.0}, "min_confidence"),
         ({"hold_decay_s": 0.0}, "hold_decay_s"),
+        ({"max_joint_speed_deg_s": 0.0}, "max_joint_speed_deg_s"),
+        ({"gate_margin_deg": -1.0}, "gate_margin_deg"),
         ({"joint_limits": JointLimits(low_deg=(-90.0,), high_deg=(90.0,))}, "joint_limits"),
     ],
 )

@@ -44,14 +44,21 @@ class OracleEstimator:
         Seeds the noise.
     lost_every
         Every ``lost_every``-th estimate (1-based) is NaN with confidence 0; 0 never.
+    outlier_fraction
+        Each estimate is, with this probability, replaced by a wild one: uniform in
+        [−60°, 60°] per joint, at full confidence (a frame the estimator misreads).
     """
 
-    def __init__(self, plant, noise_deg: float = 0.0, seed: int = 0, lost_every: int = 0):
+    def __init__(self, plant, noise_deg: float = 0.0, seed: int = 0, lost_every: int = 0,
+                 outlier_fraction: float = 0.0):  # fmt: skip
         self.plant = plant
         self.noise_deg = noise_deg
         self.rng = np.random.default_rng(seed)
+        self.outlier_rng = np.random.default_rng([seed, 1])
         self.lost_every = lost_every
+        self.outlier_fraction = outlier_fraction
         self.calls = 0
+        self.outliers = 0
 
     def estimate(self, frame: np.ndarray) -> OracleEstimate:
         self.calls += 1
@@ -61,6 +68,9 @@ class OracleEstimator:
         t = np.asarray(self.plant.theta_deg)
         theta[: t.shape[0]] = t
         theta = theta + self.noise_deg * self.rng.standard_normal(2)
+        if self.outlier_rng.random() < self.outlier_fraction:
+            self.outliers += 1
+            theta = self.outlier_rng.uniform(-60.0, 60.0, 2)
         return OracleEstimate(float(theta[0]), float(theta[1]), 1.0, 0.1)
 
 

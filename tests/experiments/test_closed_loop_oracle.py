@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from closed_loop_doubles import BlankCamera, OracleEstimator
 
-from endoservo.control import ModelFeedForward
+from endoservo.control import ModelFeedForward, PIDConfig
 from endoservo.experiments.closed_loop import (
     ClosedLoopConfig,
     closed_loop_metrics,
@@ -138,3 +138,26 @@ def test_lost_and_dropped_frames_hold_the_correction_and_stay_safe(plant_config)
     for a, b in zip(closed_loop_metrics(res, m), closed_loop_metrics(none, m), strict=True):
         assert a["rmse_deg"] < b["rmse_deg"]
         assert b["estimation_rmse_deg"] is None and b["latency_ms_p50"] is None
+
+
+def test_rate_gate_keeps_wild_estimates_from_driving_the_loop(plant_config):
+    """10 % of the estimates are wild (uniform ±60°) at full confidence: without the rate
+    gate the loop chases them and ends several degrees worse than with clean estimates;
+    with it, it stays within a little of the clean loop, and inside the open loop."""
+    m = sine_evaluation_mask(TRAJ.sample(plant_config.dt_s)[0], TRAJ)
+
+    def hysteresis(pid: PIDConfig | None, outliers: float, name: str = "vision-pid"):
+        plant = TendonSheathPlant(plant_config, 90.0)
+        cfg = ClosedLoopConfig(compensator=name, pid=pid or PIDConfig())
+        est = OracleEstimator(plant, NOISE_DEG, seed=2, outlier_fraction=outliers)
+        res = run_closed_loop(plant, TRAJ, cfg, camera=BlankCamera(), estimator=est)
+        return np.array([r["hysteresis_size_deg"] for r in closed_loop_metrics(res, m)])
+
+    open_loop = hysteresis(None, 0.0, "none")
+    clean = hysteresis(None, 0.0)
+    gated = hysteresis(None, 0.1)
+    ungated = hysteresis(PIDConfig(max_joint_speed_deg_s=None), 0.1)
+    # measured: open loop 19.6/21.8°, clean 9.2/10.8°, gated 9.9/11.5°, ungated 13.5/16.9°
+    assert (gated <= clean + 1.5).all()
+    assert (gated < open_loop).all()
+    assert (ungated > gated + 3.0).all()

@@ -41,6 +41,16 @@ decayed towards 0 with time constant :attr:`PIDConfig.hold_decay_s` (measured fr
 previous update; ``None`` holds it unchanged), so that a long outage degrades to the open
 loop rather than to a stale correction. NaN or infinity never reaches f or θ_c.
 
+Rate gate (optional, :attr:`PIDConfig.max_joint_speed_deg_s`): a joint cannot move faster
+than its drive allows, so an estimate θ̂_n that differs from the last accepted one θ̂_a by
+more than ``gate_margin_deg + v_max·(t_n − t_a)`` on any joint is implausible, and is
+rejected (as a lost frame is). It is kept as a candidate: if the next estimate lies within
+the same bound of the candidate, the jump was real (the estimator had lost track, or the
+joint was released), and that estimate is accepted and becomes the new reference. A
+genuine jump therefore costs one frame; scattered wrong estimates (a background the
+segmentation cannot separate) rarely confirm each other, and the loop falls back towards
+the open loop through the hold decay instead of chasing them.
+
 Everything here is pure arithmetic on (J,) arrays: the compensator does not know where
 θ̂ comes from (camera + estimator, an encoder, a test double).
 """
@@ -150,6 +160,18 @@ class PIDConfig:
     hold_decay_s
         Time constant (s) of the decay of the held correction while estimates are rejected;
         ``None`` holds it unchanged.
+    max_joint_speed_deg_s
+        The rate gate (module docstring): an estimate that moved further from the last
+        accepted one than the joint can have moved (this speed × the time between them,
+        plus ``gate_margin_deg``) is rejected unless the next estimate confirms it.
+        ``None``: no gate, the paper's compensator exactly. The default, 150 °/s, is
+        above what the drive allows: an XM430 at 270 °/s through K = 90 °/mm and
+        d = 1.5 mm moves a joint at most about 115-125 °/s. With correct estimates the
+        gate never fires (the Table II trials are unchanged); with 10 % wild estimates
+        at full confidence it keeps the hysteresis near the clean loop's instead of
+        doubling it (``tests/experiments/test_closed_loop_oracle.py``).
+    gate_margin_deg
+        The estimator's own frame-to-frame scatter the gate allows for (deg).
     joint_limits
         The range θ_c is clamped to; ``None``: ±90° for every joint.
 
@@ -174,6 +196,8 @@ class PIDConfig:
     derivative_cutoff_hz: float | None = None
     min_confidence: float = 0.5
     hold_decay_s: float | None = 1.0
+    max_joint_speed_deg_s: float | None = 150.0
+    gate_margin_deg: float = 6.0
     joint_limits: JointLimits | None = None
 
     def __post_init__(self) -> None:
@@ -197,6 +221,9 @@ class PIDConfig:
         check_range("min_confidence", self.min_confidence, 0.0, 1.0)
         if self.hold_decay_s is not None:
             check_positive("hold_decay_s", self.hold_decay_s)
+        if self.max_joint_speed_deg_s is not None:
+            check_range("max_joint_speed_deg_s", self.max_joint_speed_deg_s, 1.0, 1e4, " deg/s")
+        check_range("gate_margin_deg", self.gate_margin_deg, 0.0, 90.0, " deg")
         if self.joint_limits is None:
             return
         if not isinstance(self.joint_limits, JointLimits):
@@ -395,6 +422,8 @@ class VisionPID:
         self._kps, self._kis, self._kds = list(config.kp), list(config.ki), list(config.kd)
         self._limits = list(config.limit_deg)
         self._min_conf = config.min_confidence
+        self._gate_speed = config.max_joint_speed_deg_s or 0.0  # 0: no rate gate
+        self._gate_margin = config.gate_margin_deg
         self._mode = config.anti_windup
         self._tracking_s = config.tracking_time_s
         cutoff = config.derivative_cutoff_hz
@@ -430,8 +459,12 @@ class VisionPID:
         self._last_cmd[:] = np.clip(0.0, self._lo, self._hi)
         self._last_good_tick: int | None = None
         self._last_update_tick: int | None = None
+        self._gate_ref: tuple[int, list[float]] | None = None
+        self._gate_candidate: tuple[int, list[float]] | None = None
         self.accepted = 0
         self.rejected = 0
+        #: Estimates the rate gate rejected (counted in ``rejected`` too).
+        self.gated = 0
 
     def _reject(self, tick: int) -> bool:
         cfg = self.config
@@ -442,6 +475,22 @@ class VisionPID:
             self._zs = [z * decay for z in self._zs]
         self._last_update_tick = tick
         self.rejected += 1
+        return False
+
+    def _within(self, ref: tuple[int, list[float]], tick: int, theta: list[float]) -> bool:
+        """Whether ``theta`` at ``tick`` is reachable from ``ref`` under the rate gate."""
+        bound = self._gate_margin + self._gate_speed * max(tick - ref[0], 0) * self._dt_s
+        return all(abs(a - b) <= bound for a, b in zip(theta, ref[1], strict=True))
+
+    def _plausible(self, tick: int, theta: list[float]) -> bool:
+        """The rate gate: accept, or reject and remember ``theta`` as the candidate."""
+        ref, cand = self._gate_ref, self._gate_candidate
+        if ref is None or self._within(ref, tick, theta):
+            return True
+        if cand is not None and self._within(cand, tick, theta):
+            return True
+        self._gate_candidate = (tick, theta)
+        self.gated += 1
         return False
 
     def update(
@@ -472,8 +521,11 @@ class VisionPID:
         if measurement_deg is None or not confidence >= self._min_conf:
             return self._reject(tick)
         n = self._n
-        e = [float(theta_d_deg[j]) - float(measurement_deg[j]) for j in range(n)]
+        theta = [float(measurement_deg[j]) for j in range(n)]
+        e = [float(theta_d_deg[j]) - theta[j] for j in range(n)]
         if not all(math.isfinite(x) for x in e):
+            return self._reject(tick)
+        if self._gate_speed > 0.0 and not self._plausible(tick, theta):
             return self._reject(tick)
         last = self._last_good_tick
         gap = 0.0 if last is None else (tick - last) * self._dt_s
@@ -504,6 +556,7 @@ class VisionPID:
             return self._reject(tick)
         self._zs, self._des, self._e_prev = zs, des, e
         self._f[:] = fs
+        self._gate_ref, self._gate_candidate = (tick, theta), None
         self._last_good_tick = tick
         self._last_update_tick = tick
         self.accepted += 1

@@ -12,7 +12,9 @@ from endoservo.dataset.database import (
     DatabaseConfig,
     PairSet,
     build_database,
+    check_splits,
     grid_values,
+    in_split,
     load_database,
     paper_datasets,
 )
@@ -24,7 +26,9 @@ __all__ = [
     "DatabaseConfig",
     "PairSet",
     "build_database",
+    "check_splits",
     "grid_values",
+    "in_split",
     "load_database",
     "paper_datasets",
 ]

@@ -461,7 +461,12 @@ class PairSet:
     x2_labels: np.ndarray
 
 
-def _check_splits(splits: object) -> tuple[tuple[float, float], ...]:
+def check_splits(splits: object) -> tuple[tuple[float, float], ...]:
+    """Validate the θ1 ranges of the θ2 networks: non-empty, each (low, high), disjoint.
+
+    Returns them as a tuple of float pairs (deg); raises :class:`EndoservoError` naming
+    ``theta1_splits`` otherwise.
+    """
     if isinstance(splits, str) or not isinstance(splits, tuple | list) or not splits:
         raise EndoservoError(f"theta1_splits={splits!r} is not a non-empty tuple of (low, high)")
     out = tuple(_range2(f"theta1_splits[{i}]", s) for i, s in enumerate(splits))
@@ -473,7 +478,8 @@ def _check_splits(splits: object) -> tuple[tuple[float, float], ...]:
     return out
 
 
-def _in_split(theta1: np.ndarray, split: tuple[float, float]) -> np.ndarray:
+def in_split(theta1: np.ndarray, split: tuple[float, float]) -> np.ndarray:
+    """Boolean mask of the θ1 values (deg) inside ``split`` (inclusive, grid tolerance)."""
     return (theta1 >= split[0] - _EPS) & (theta1 <= split[1] + _EPS)
 
 
@@ -542,7 +548,7 @@ def paper_datasets(
     """
     if not isinstance(db, Database):
         raise EndoservoError(f"db is a {type(db).__name__}; expected Database")
-    splits = _check_splits(theta1_splits)
+    splits = check_splits(theta1_splits)
     check_finite("seed", seed)
     rng = np.random.default_rng(check_int("seed", seed, 0))
     gb = db.xb_grid_labels
@@ -559,7 +565,7 @@ def paper_datasets(
 
     lookup = {(round(float(a), 6), round(float(b), 6)): j for j, (a, b) in enumerate(db.xr_labels)}
     for k, split in enumerate(splits, start=1):
-        rows = np.flatnonzero(_in_split(gb[:, 0], split))
+        rows = np.flatnonzero(in_split(gb[:, 0], split))
         if rows.size == 0:
             raise EndoservoError(f"theta1_splits[{k - 1}]={split} holds no grid theta1")
         cands = [np.flatnonzero(np.abs(r1 - gb[i, 0]) < _EPS) for i in rows]

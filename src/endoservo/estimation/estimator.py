@@ -38,8 +38,8 @@ from endoservo import __version__
 from endoservo.dataset.database import (
     PAPER_THETA1_SPLITS,
     Database,
-    _check_splits,
-    _in_split,
+    check_splits,
+    in_split,
     paper_datasets,
 )
 from endoservo.embedding import (
@@ -136,7 +136,7 @@ class FourNetworkEstimator:
         *,
         _features: dict[str, np.ndarray] | None = None,
     ) -> None:
-        self.theta1_splits = _check_splits(theta1_splits)
+        self.theta1_splits = check_splits(theta1_splits)
         nets = [theta1_net, *theta2_nets]
         for i, net in enumerate(nets):
             if not isinstance(net, SiameseNet):
@@ -175,7 +175,7 @@ class FourNetworkEstimator:
         out["theta1.labels"] = xr_labels[zero].astype(np.float64)
         pairs = zip(self.theta2_nets, self.theta1_splits, strict=True)
         for k, (net, split) in enumerate(pairs, start=1):
-            rows = _in_split(xr_labels[:, 0], split)
+            rows = in_split(xr_labels[:, 0], split)
             if not rows.any():
                 raise EndoservoError(f"theta1 split {split} holds no CAD render")
             out[f"theta2_{k}.features"] = embed_masks(net, xr[rows])
