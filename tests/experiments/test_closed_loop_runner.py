@@ -111,3 +111,35 @@ def test_invalid_runs_are_rejected(plant):
     res = run_closed_loop(plant, (t, d), ClosedLoopConfig(compensator="none"))
     with pytest.raises(EndoservoError, match="evaluated_mask"):
         closed_loop_metrics(res, np.ones(3, bool))
+
+
+@pytest.mark.parametrize("compensator", ["vision-pid", "encoder-pid-30hz", "model-ff"])
+def test_segmented_run_equals_the_tick_by_tick_loop(plant, compensator):
+    """The runner advances the plant a segment at a time; the result must be the loop of
+    the module docstring run one tick at a time (to rounding)."""
+    t, d = short(700)
+    cfg = ClosedLoopConfig(compensator=compensator, observe_vision=False)
+    res = run_closed_loop(plant, (t, d), cfg, camera=BlankCamera(),
+                          estimator=OracleEstimator(plant, 1.0, seed=4))  # fmt: skip
+
+    comp = build_compensator(cfg, 2, plant_config=plant.config)
+    est = OracleEstimator(plant, 1.0, seed=4)
+    sched = cfg.schedule()
+    plant.reset()
+    comp.reset()
+    theta, corr, due = np.zeros_like(d), np.zeros_like(d), None
+    for k in range(len(t)):
+        reading = plant.step(comp.command(k, d[k]))
+        theta[k], corr[k] = reading.theta_deg, comp.correction_deg
+        if k % sched.period_ticks == 0 and compensator != "model-ff":
+            if compensator == "vision-pid":
+                e = est.estimate(BlankCamera().image)
+                due = (k + sched.latency_ticks, np.array([e.theta1_deg, e.theta2_deg]))
+            else:
+                comp.update(k, d[k], reading.encoder_deg, 1.0)
+        if due is not None and k == due[0]:
+            comp.update(k, d[k], due[1], 1.0)
+            due = None
+    np.testing.assert_allclose(res.theta_deg, theta, atol=1e-9)
+    np.testing.assert_allclose(res.correction_deg, corr, atol=1e-9)
+    assert np.abs(corr).max() > 0.5  # the loop did correct something

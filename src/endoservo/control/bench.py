@@ -1,10 +1,11 @@
 """Benchmark of the closed loop: real-time factor and per-tick overhead of the runner.
 
 The trajectory is run closed loop with the given camera, estimator and compensator, with
-every ``plant.step`` timed inside the loop. The runner's overhead per tick (compensator,
-bookkeeping, scheduling) is what remains of the wall time after the plant steps and the
-measured capture and estimate times are taken out. A bare ``plant.step`` loop over θ_d is
-timed too, for reference (its cost differs a little: the commands differ).
+every plant call (``step`` or ``simulate``) timed inside the loop. The runner's overhead
+per tick (compensator, bookkeeping, scheduling) is what remains of the wall time after the
+plant calls and the measured capture and estimate times are taken out. A bare
+``plant.step`` loop over θ_d is timed too, for reference: the runner advances the plant a
+segment at a time through ``simulate``, which avoids most of that per-step cost.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from endoservo.experiments.trajectories import SineTrajectory
 
 
 class _TimedPlant:
-    """Forwards to a plant, accumulating the wall time of its ``step`` calls."""
+    """Forwards to a plant, accumulating the wall time of its ``step`` and ``simulate`` calls."""
 
     def __init__(self, plant: Any) -> None:
         self._plant = plant
@@ -47,7 +48,10 @@ class _TimedPlant:
         return out
 
     def simulate(self, theta_cmd_deg: Any) -> Any:
-        return self._plant.simulate(theta_cmd_deg)
+        t0 = time.perf_counter()
+        out = self._plant.simulate(theta_cmd_deg)
+        self.step_s += time.perf_counter() - t0
+        return out
 
 
 def run_loop_benchmark(
@@ -80,7 +84,7 @@ def run_loop_benchmark(
     -------
     dict
         ``realtime_factor`` (simulated / wall time), ``sim_s``, ``wall_s``, ``ticks``,
-        ``frames``, ``plant_step_us`` (plant steps inside the loop, per tick),
+        ``frames``, ``plant_step_us`` (the plant's calls inside the loop, per tick),
         ``bare_plant_step_us`` (a bare loop over θ_d), ``loop_overhead_us`` (runner +
         compensator, per tick, without plant and vision), ``capture_ms_p50``, ``estimate_ms_p50``,
         ``estimate_ms_p99``, ``vision_ms_per_sim_s`` and ``compensator``.

@@ -7,7 +7,11 @@ Per control tick k (DESIGN.md §1)::
     if k is a capture tick:  measure (camera.capture → estimator.estimate, or the encoder)
     if an estimate is due at k:  compensator.update(k, θ_d[k], θ̂, confidence)
 
-so an estimate delivered at tick k first acts on the command of tick k + 1. The schedule
+so an estimate delivered at tick k first acts on the command of tick k + 1. Between two
+ticks at which something is measured or delivered nothing depends on the plant, so the
+runner computes that segment's commands first and advances the plant through them in one
+``plant.simulate`` call (one ``plant.step`` for a one-tick segment, as at 1 kHz): the same
+trajectory as tick by tick, without the per-step overhead of the Python API. The schedule
 (:func:`~endoservo.control.make_schedule`) fixes the capture ticks (every 33rd at 1 kHz /
 30 Hz) and the delivery ticks (capture + latency). The latency is either configured or, with
 ``latency_s=None``, the estimator's measured wall time for each frame, capped one tick short
@@ -458,7 +462,9 @@ def run_closed_loop(
     camera, estimator
         The vision pipeline; required for vision-pid, optional (observe only) otherwise.
     progress
-        Called as ``progress(ticks_done, ticks_total)`` every ``progress_every_ticks``.
+        Called as ``progress(ticks_done, ticks_total)`` about every
+        ``progress_every_ticks`` (at the end of the segment that passes each multiple) and
+        at the end.
 
     Returns
     -------
@@ -506,7 +512,8 @@ def run_closed_loop(
 
     plant.reset()
     comp.reset()
-    step = plant.step
+    step, simulate = plant.step, plant.simulate
+    dt_s = plant.dt_s
     command = comp.command
     update = comp.update
     f_view = comp.correction_deg
@@ -539,12 +546,32 @@ def run_closed_loop(
         frame_index += 1
         return m, lat
 
-    for k in range(n_ticks):
-        cmd = command(k, theta_d[k], theta_c[k])
-        corr[k] = f_view
-        reading = step(cmd)
-        theta[k] = reading.theta_deg
-        motor[k] = reading.motor_deg
+    k = 0
+    while k < n_ticks:
+        # The segment runs to the next tick at which something is measured or delivered.
+        # Until then f is held, so the commands do not depend on the plant: they are all
+        # computed first and the plant runs them in one call (Plant.simulate continues
+        # from the current state), which saves the per-step overhead of the Python API.
+        end = min(next_ctrl, next_obs, pending_tick if pending_tick >= 0 else n_ticks,
+                  n_ticks - 1)  # fmt: skip
+        for i in range(k, end + 1):
+            command(i, theta_d[i], theta_c[i])
+            corr[i] = f_view
+        if end == k:
+            reading = step(theta_c[k])
+            theta[k] = reading.theta_deg
+            motor[k] = reading.motor_deg
+        else:
+            run = simulate(theta_c[k : end + 1])
+            theta[k : end + 1] = run.theta_deg
+            motor[k : end + 1] = run.motor_deg
+            reading = PlantReading(
+                theta_deg=run.theta_deg[-1],
+                encoder_deg=run.encoder_deg[-1],
+                theta_vel_deg_s=(run.theta_deg[-1] - run.theta_deg[-2]) / dt_s,
+                motor_deg=run.motor_deg[-1],
+            )
+        start, k = k, end
         if k == next_ctrl:
             next_ctrl += ctrl_period
             if ctrl is vision:
@@ -569,11 +596,10 @@ def run_closed_loop(
         if k == next_obs:
             next_obs += vis_period
             vision_frame(k, reading)
-        if progress is not None and (k + 1) % every == 0:
-            progress(k + 1, n_ticks)
+        k += 1
+        if progress is not None and (k // every > start // every or k == n_ticks):
+            progress(k, n_ticks)
     wall = time.perf_counter() - t_start
-    if progress is not None and n_ticks % every:
-        progress(n_ticks, n_ticks)
 
     rec = list(zip(*frames, strict=True)) if frames else [()] * 8
     arrays = {
