@@ -32,9 +32,14 @@ def bench_plant(
 ) -> None:
     """Wall time of one simulated second, both joints at 1 kHz (target: <= 50 ms)."""
     from endoservo.plant.bench import run_plant_benchmark
+    from endoservo.plant.profiles import load_profile
 
     figures = run_plant_benchmark(repeats=repeats)
-    _print("plant: one simulated second, 2 joints, 1 kHz, one core", figures)
+    # The closed loop runs the `paper` profile, whose stiffer, more frictional tendons need
+    # the solver's fallback far more often than the default config: time it too.
+    paper = run_plant_benchmark(load_profile("paper").plant, repeats=repeats)
+    figures.update({f"paper_{k}": v for k, v in paper.items()})
+    _print("plant: one simulated second at 180°, 2 joints, 1 kHz, one core", figures)
     maybe_write_json(json_path, figures)
 
 

@@ -16,7 +16,9 @@ def run_plant_benchmark(config: PlantConfig | None = None, repeats: int = 30) ->
 
     Both the whole-trajectory kernel (``simulate``) and the per-step API used by the
     closed loop (``step``) are timed, in the same process, after a warm-up that
-    compiles the kernels.
+    compiles the kernels. ``sustained_ms_per_sim_second`` is the mean over the whole
+    trajectory (10 s, from rest), which includes the reversals where the solver most
+    often needs its fallback; the medians of one-second chunks can hide them.
     """
     cfg = config or PlantConfig()
     _, cmd = SineTrajectory(periods=2).sample(cfg.dt_s)
@@ -37,11 +39,18 @@ def run_plant_benchmark(config: PlantConfig | None = None, repeats: int = 30) ->
         for c in cmd[:steps]:
             plant.step(c)
         step_ms.append(1e3 * (time.perf_counter() - t0))
+    plant.reset()
+    t0 = time.perf_counter()
+    plant.simulate(cmd)
+    sustained_ms = 1e3 * (time.perf_counter() - t0) / (len(cmd) * cfg.dt_s)
     med = float(np.median(sim_ms))
     return {
+        "sustained_ms_per_sim_second": sustained_ms,
         "ms_per_sim_second": med,
         "sim_seconds_per_wall_second": 1e3 / med,
         "ms_per_sim_second_p99": float(np.percentile(sim_ms, 99)),
         "step_api_ms_per_sim_second": float(np.median(step_ms)),
         "mean_solver_iterations": plant.solver_stats["mean_iterations"],
+        "fallback_fraction": plant.solver_stats["fallbacks"]
+        / max(plant.solver_stats["steps"], 1.0),
     }

@@ -28,9 +28,11 @@ differences at the nodes, the net torque at the joint), ``H`` is its tridiagonal
 step. Its optimality conditions are exactly stick (|force| ≤ capacity, δ = 0) or slip
 (force = capacity, opposing the motion) at every node. We solve it with a primal-dual
 active-set (semi-smooth Newton) method on the tridiagonal system, warm-started from the
-previous step's stick/slip pattern, which converges in one to a few iterations; a
-coordinate-descent fallback (always convergent for this convex problem) catches the rare
-non-convergent case and is counted.
+previous step's stick/slip pattern, which converges in one to a few iterations. Block
+pivoting is not monotone, though, and it can cycle: on about 7 % of the steps of the
+``paper`` profile at 180° (far less at small bends), mostly around reversals. Then a
+coarse coordinate descent (always convergent for this convex problem) supplies a pattern
+from which the active-set method finishes exactly; these steps are counted as fallbacks.
 
 Inertia is neglected: the bench's joint and tendons are light and slow, so the plant is
 quasi-static plus damping. A wire cannot push: an element whose stretch would make its
@@ -67,8 +69,13 @@ P_Q_B0 = 14  # initial motor b position (deg)
 N_PARAMS = 15
 
 #: Maximum active-set iterations before the fallback solver is used.
-MAX_ACTIVE_SET_ITER = 60
-#: Coordinate-descent sweeps of the fallback.
+MAX_ACTIVE_SET_ITER = 20
+#: Coordinate-descent sweeps and tolerance (mm) of the fallback's first, coarse pass.
+POLISH_SWEEPS = 200
+POLISH_TOL = 1e-9
+#: Active-set iterations allowed from the coarse pass's pattern.
+POLISH_ITER = 5
+#: Coordinate-descent sweeps of the last-resort fallback (to 1e-13 mm).
 FALLBACK_SWEEPS = 2000
 #: Stiffness left in a slack element, relative to a taut one (keeps H positive definite).
 SLACK_STIFFNESS_RATIO = 1e-6
@@ -130,41 +137,18 @@ def _thomas(diag: np.ndarray, off: np.ndarray, rhs: np.ndarray, cp: np.ndarray, 
 
 
 @njit(cache=True)
-def solve_friction_qp(
+def _active_set(
     diag: np.ndarray, off: np.ndarray, g: np.ndarray, cap: np.ndarray, frictional: np.ndarray,
-    slip: np.ndarray, delta: np.ndarray, scratch: np.ndarray,
+    slip: np.ndarray, delta: np.ndarray, scratch: np.ndarray, max_iter: int,
 ) -> int:  # fmt: skip
-    """Minimise ½δᵀHδ + gᵀδ + Σ cap_i|δ_i| for a tridiagonal SPD ``H``.
-
-    Parameters
-    ----------
-    diag, off
-        Diagonal (M,) and off-diagonal (M − 1,) of H.
-    g
-        Gradient at δ = 0 (M,).
-    cap
-        Friction capacity per node (M,), ≥ 0; ignored where ``frictional`` is False.
-    frictional
-        Boolean mask (M,): nodes with Coulomb friction. Others are always free.
-    slip
-        int8 (M,), in/out: the stick (0) / slip (±1) pattern; the initial guess on entry.
-    delta
-        Output (M,): the minimiser.
-    scratch
-        Work array of shape (4, M).
-
-    Returns
-    -------
-    int
-        Active-set iterations used, or −1 if the coordinate-descent fallback was needed.
-    """
+    """Primal-dual active-set iterations from the pattern ``slip``; iterations or −1."""
     m = diag.shape[0]
     d_eff = scratch[0]
     o_eff = scratch[1]
     rhs = scratch[2]
     cp = scratch[3]
     tol = 1e-12
-    for it in range(MAX_ACTIVE_SET_ITER):
+    for it in range(max_iter):
         for i in range(m):
             free = (not frictional[i]) or slip[i] != 0
             if free:
@@ -202,10 +186,19 @@ def solve_friction_qp(
                 slip[i] = new
         if not changed:
             return it + 1
-    # Fallback: cyclic coordinate descent with soft thresholding (convex: it converges).
+    return -1
+
+
+@njit(cache=True)
+def _coordinate_descent(
+    diag: np.ndarray, off: np.ndarray, g: np.ndarray, cap: np.ndarray, frictional: np.ndarray,
+    delta: np.ndarray, sweeps: int, tol: float,
+) -> None:  # fmt: skip
+    """Cyclic coordinate descent with soft thresholding from δ = 0 (convex: it converges)."""
+    m = diag.shape[0]
     for i in range(m):
         delta[i] = 0.0
-    for _ in range(FALLBACK_SWEEPS):
+    for _ in range(sweeps):
         biggest = 0.0
         for i in range(m):
             r = -g[i]
@@ -224,8 +217,55 @@ def solve_friction_qp(
                 new = r / diag[i]
             biggest = max(biggest, abs(new - delta[i]))
             delta[i] = new
-        if biggest < 1e-13:
+        if biggest < tol:
             break
+
+
+@njit(cache=True)
+def solve_friction_qp(
+    diag: np.ndarray, off: np.ndarray, g: np.ndarray, cap: np.ndarray, frictional: np.ndarray,
+    slip: np.ndarray, delta: np.ndarray, scratch: np.ndarray,
+) -> int:  # fmt: skip
+    """Minimise ½δᵀHδ + gᵀδ + Σ cap_i|δ_i| for a tridiagonal SPD ``H``.
+
+    The active-set method is tried first, from the given pattern. It can cycle (block
+    pivoting is not monotone here); then coordinate descent is run to a coarse tolerance
+    and its stick/slip pattern restarts the active-set method, which then finishes exactly
+    in one or two iterations. Only if that fails too does coordinate descent run to full
+    precision.
+
+    Parameters
+    ----------
+    diag, off
+        Diagonal (M,) and off-diagonal (M − 1,) of H.
+    g
+        Gradient at δ = 0 (M,).
+    cap
+        Friction capacity per node (M,), ≥ 0; ignored where ``frictional`` is False.
+    frictional
+        Boolean mask (M,): nodes with Coulomb friction. Others are always free.
+    slip
+        int8 (M,), in/out: the stick (0) / slip (±1) pattern; the initial guess on entry.
+    delta
+        Output (M,): the minimiser.
+    scratch
+        Work array of shape (4, M).
+
+    Returns
+    -------
+    int
+        Active-set iterations used, or −1 if coordinate descent was needed.
+    """
+    it = _active_set(diag, off, g, cap, frictional, slip, delta, scratch, MAX_ACTIVE_SET_ITER)
+    if it > 0:
+        return it
+    m = diag.shape[0]
+    _coordinate_descent(diag, off, g, cap, frictional, delta, POLISH_SWEEPS, POLISH_TOL)
+    for i in range(m):
+        slip[i] = 1 if delta[i] > 0.0 else (-1 if delta[i] < 0.0 else 0)
+    if _active_set(diag, off, g, cap, frictional, slip, delta, scratch, POLISH_ITER) > 0:
+        return -1
+    _coordinate_descent(diag, off, g, cap, frictional, delta, FALLBACK_SWEEPS, 1e-13)
     for i in range(m):
         slip[i] = 1 if delta[i] > 0.0 else (-1 if delta[i] < 0.0 else 0)
     return -1
