@@ -130,3 +130,28 @@ def test_missing_or_corrupt_model_dir(cache, tmp_path):
     (bad / "estimator.json").write_text("{broken")
     with pytest.raises(EndoservoError):
         runner.invoke(app, ["estimate", "--model", str(bad), str(img)], catch_exceptions=False)
+
+
+def test_run_quick_writes_the_documented_results_and_reuses_them(cache, tmp_path):
+    from endoservo.cli.run import source_hash
+
+    out = tmp_path / "run"
+    invoke("run", "--preset", "quick", "--out", str(out))
+    results = json.loads((out / "results.json").read_text())
+    row_keys = {"sheath_deg", "compensator", "joint", "hysteresis_size_deg", "rmse_deg"}
+    assert all(row_keys <= set(r) for r in results["table2"])
+    cells = {(r["sheath_deg"], r["compensator"], r["joint"]) for r in results["table2"]}
+    assert len(cells) == 2 * 5 * 2  # quick: 2 bends × 5 compensators × 2 joints
+    assert set(results["latency_ms"]) == {"p50", "p99"} and results["pose"]
+    for r in results["table2"]:  # the safety claim, over a whole run
+        if r["compensator"] in ("vision-pid", "encoder-pid-30hz"):
+            assert r["max_abs_correction_deg"] <= 15.0 + 1e-9
+    series = sorted(out.glob("timeseries_*.csv"))
+    assert len(series) == 2 * 5
+    for path in series:
+        data = np.genfromtxt(path, delimiter=",", names=True)
+        assert np.isfinite(data["theta1_c_deg"]).all() and np.isfinite(data["theta2_c_deg"]).all()
+    assert json.loads((out / "config.json").read_text())["source"] == source_hash()
+    assert (out / "report.md").is_file() and (out / "fig8.png").is_file()
+    again = invoke("run", "--preset", "quick", "--out", str(tmp_path / "again"))
+    assert "identical run found in the cache" in again

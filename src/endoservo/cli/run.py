@@ -44,6 +44,21 @@ LOOP = {
 COMPENSATOR_ORDER = ("none", "vision-pid", "encoder-pid-30hz", "encoder-pid-1khz", "model-ff")
 
 
+def source_hash() -> str:
+    """First 16 hex digits of the SHA-256 of the package's Python sources.
+
+    Part of the run's cache key (and of ``config.json``): a cached run is reused only by
+    the code that produced it. The trained models are keyed by their config alone, so a
+    code change does not retrain them.
+    """
+    root = Path(__file__).resolve().parents[1]
+    digest = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        digest.update(path.relative_to(root).as_posix().encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
 def _write_csv(path: Path, columns: dict[str, np.ndarray], every: int = 10) -> None:
     names = list(columns)
     data = np.column_stack([columns[n] for n in names])[::every]
@@ -82,6 +97,7 @@ def run(
     traj = SineTrajectory(periods=loop["periods"])
     config = {
         "version": __version__,
+        "source": source_hash(),
         "preset": preset_summary(pose_preset),
         "profile": prof.to_dict(),
         "loop": loop,
