@@ -1,7 +1,9 @@
 """The tendon-sheath physics against closed forms and an independent solver."""
 
 import dataclasses
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -70,6 +72,30 @@ def test_active_set_solver_matches_generic_convex_solver():
     ref = minimize(f, np.zeros(2 * m), jac=True, bounds=bounds, method="L-BFGS-B",
                    options={"ftol": 1e-15, "gtol": 1e-12, "maxiter": 10_000})  # fmt: skip
     np.testing.assert_allclose(delta, ref.x[:m] - ref.x[m:], atol=QP_TOL)
+
+
+def test_solver_finishes_exactly_where_block_pivoting_cycles():
+    """A step QP captured from the `paper` profile at 180°, on which the active-set method
+    cycles from its warm start: the coarse descent + restart must still return the exact
+    minimiser, i.e. satisfy the stick/slip optimality conditions at every node."""
+    case = json.loads((Path(__file__).parent / "data" / "cycling_qp.json").read_text())
+    diag, off, g, cap = (np.array(case[k]) for k in ("diag", "off", "g", "cap"))
+    fric = np.array(case["frictional"], dtype=np.bool_)
+    m = diag.size
+    slip = np.array(case["slip0"], dtype=np.int8)
+    # the plain active-set method cycles on it
+    assert physics._active_set(diag, off, g, cap, fric, slip.copy(), np.zeros(m),
+                               np.zeros((4, m)), 200) == -1  # fmt: skip
+    delta = np.zeros(m)
+    assert physics.solve_friction_qp(diag, off, g, cap, fric, slip, delta, np.zeros((4, m))) == -1
+    h = np.diag(diag) + np.diag(off, 1) + np.diag(off, -1)
+    force = -(h @ delta + g)  # what friction must hold at each node
+    moving = delta != 0.0
+    np.testing.assert_allclose(force[~fric], 0.0, atol=1e-9)
+    np.testing.assert_allclose(force[moving & fric], (cap * np.sign(delta))[moving & fric],
+                               atol=1e-9)  # fmt: skip
+    assert (np.abs(force[~moving & fric]) <= cap[~moving & fric] + 1e-9).all()
+    assert moving.any() and (~moving & fric).any()  # both stick and slip occur
 
 
 @pytest.mark.parametrize("bend_deg", [0.0, 135.0, 360.0])

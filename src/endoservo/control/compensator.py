@@ -168,8 +168,9 @@ class PIDConfig:
         above what the drive allows: an XM430 at 270 °/s through K = 90 °/mm and
         d = 1.5 mm moves a joint at most about 115-125 °/s. With correct estimates the
         gate never fires (the Table II trials are unchanged); with 10 % wild estimates
-        at full confidence it keeps the hysteresis near the clean loop's instead of
-        doubling it (``tests/experiments/test_closed_loop_oracle.py``).
+        at full confidence it keeps the hysteresis within 1° of the clean loop's, where
+        without it the hysteresis grows by 4-6° (``tests/experiments/
+        test_closed_loop_oracle.py``).
     gate_margin_deg
         The estimator's own frame-to-frame scatter the gate allows for (deg).
     joint_limits

@@ -14,8 +14,9 @@ from endoservo.plant.tsm import TendonSheathPlant
 def run_plant_benchmark(config: PlantConfig | None = None, repeats: int = 30) -> dict[str, float]:
     """Time one simulated second of the reference sine, repeated; medians and p99.
 
-    Both the whole-trajectory kernel (``simulate``) and the per-step API used by the
-    closed loop (``step``) are timed, in the same process, after a warm-up that
+    Both the whole-trajectory kernel (``simulate``, which the closed loop runs between
+    measurements) and the per-step API (``step``, which it uses for one-tick segments, as
+    at 1 kHz) are timed, in the same process, after a warm-up that
     compiles the kernels. ``sustained_ms_per_sim_second`` is the mean over the whole
     trajectory (10 s, from rest), which includes the reversals where the solver most
     often needs its fallback; the medians of one-second chunks can hide them.
