@@ -83,6 +83,10 @@ def test_bench_plant_json_keys(tmp_path):
     assert figures["sim_seconds_per_wall_second"] == pytest.approx(
         1e3 / figures["ms_per_sim_second"]
     )
+    for prefix in ("", "paper_"):
+        assert figures[f"{prefix}ms_per_sim_second_p99"] >= figures[f"{prefix}ms_per_sim_second"]
+        assert figures[f"{prefix}sustained_ms_per_sim_second"] > 0
+        assert 0.0 <= figures[f"{prefix}fallback_fraction"] < 0.5
 
 
 @pytest.mark.parametrize(
