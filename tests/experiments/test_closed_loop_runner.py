@@ -9,13 +9,13 @@ from closed_loop_doubles import BlankCamera, OracleEstimator, RecordingRenderer,
 from endoservo.errors import EndoservoError
 from endoservo.experiments.closed_loop import (
     ClosedLoopConfig,
-    SimulatedCamera,
     build_compensator,
     closed_loop_metrics,
     evaluation_mask,
     run_closed_loop,
 )
 from endoservo.experiments.master import teleop_trajectory
+from endoservo.experiments.sensors import SimulatedCamera
 from endoservo.plant.profiles import load_profile
 from endoservo.plant.tsm import TendonSheathPlant
 

@@ -72,7 +72,7 @@ def bench_loop(
     import torch
 
     from endoservo.control.bench import run_loop_benchmark
-    from endoservo.experiments.closed_loop import SimulatedCamera
+    from endoservo.experiments.sensors import SimulatedCamera
     from endoservo.plant.profiles import load_profile
     from endoservo.plant.tsm import TendonSheathPlant
     from endoservo.scene import EndoscopeRenderer, SceneConfig

@@ -70,7 +70,7 @@ def run_loop_benchmark(
     plant
         Any plant of the :class:`~endoservo.plant.tsm.Plant` protocol.
     camera, estimator
-        The vision pipeline (e.g. :class:`~endoservo.experiments.closed_loop.SimulatedCamera`
+        The vision pipeline (e.g. :class:`~endoservo.experiments.sensors.SimulatedCamera`
         and the trained estimator); required when ``config`` uses vision-pid.
     config
         A :class:`~endoservo.experiments.closed_loop.ClosedLoopConfig`; default vision-pid

@@ -18,9 +18,10 @@ trajectory as tick by tick, without the per-step overhead of the Python API. The
 of the next capture (an "overrun" is counted when the cap binds).
 
 The runner never passes true angles to the camera: a simulated camera reads the state of the
-plant it is attached to (:class:`SimulatedCamera`), as a real camera looks at the real
-instrument. Measurement sources are structural protocols, so a USB endoscope and a trained
-estimator plug in the same way as test doubles. When a camera and an estimator are given to
+plant it is attached to (:class:`~endoservo.experiments.sensors.SimulatedCamera`), as a
+real camera looks at the real instrument. Measurement sources
+(:mod:`endoservo.experiments.sensors`) are structural protocols, so a USB endoscope and a
+trained estimator plug in the same way as test doubles. When a camera and an estimator are given to
 a run whose compensator does not use them (none, model-ff, encoder PIDs), they still run on
 the vision schedule, for the record only (θ̂ and estimation RMSE), unless
 ``observe_vision=False``.
@@ -31,7 +32,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -48,6 +49,14 @@ from endoservo.control import (
 )
 from endoservo.errors import EndoservoError, check_choice, check_int, check_range
 from endoservo.experiments.metrics import hysteresis_size_deg, loop_width_deg, rmse_deg
+from endoservo.experiments.sensors import (
+    Camera,
+    EncoderSensor,
+    Measurement,
+    MeasurementSource,
+    PoseEstimator,
+    VisionSensor,
+)
 from endoservo.experiments.trajectories import SineTrajectory
 from endoservo.plant.tsm import Plant, PlantReading
 
@@ -63,151 +72,6 @@ ENCODER_COMPENSATORS = ("encoder-pid-30hz", "encoder-pid-1khz")
 #: 100}/s and limit ∈ {20, 25}°, minimising the worst hysteresis size. With them the bound
 #: leaves 1.4-4.7° everywhere but θ2 at 270° (10.5°), against 3.2-15.4° with the 30 Hz gains.
 ENCODER_1KHZ_PID = PIDConfig(kp=(10.0, 10.0), ki=(40.0, 40.0), limit_deg=(25.0, 25.0))
-#: Joint speed passed to a renderer for motion blur is clipped to this (deg/s).
-MAX_BLUR_SPEED_DEG_S = 1000.0
-
-
-@runtime_checkable
-class Camera(Protocol):
-    """A camera: one image per call (uint8 (H, W, 3)), or ``None`` for a dropped frame."""
-
-    def capture(self, frame_index: int) -> NDArray[np.uint8] | None:
-        """Capture frame number ``frame_index`` (0, 1, 2, ...) of the run."""
-        ...
-
-
-@runtime_checkable
-class PoseEstimator(Protocol):
-    """Image → an object with ``theta1_deg``, ``theta2_deg``, ``confidence`` (and ``ms``)."""
-
-    def estimate(self, frame: NDArray[np.uint8]) -> Any:
-        """Estimate the joint angles (deg) seen in ``frame``."""
-        ...
-
-
-@dataclass(frozen=True)
-class Measurement:
-    """One measurement θ̂ handed to the compensator.
-
-    Attributes
-    ----------
-    theta_deg
-        (J,), deg, or ``None`` when the frame was lost.
-    confidence
-        The estimator's confidence (1 for an encoder).
-    capture_ms, estimate_ms
-        Wall time of the capture and of the estimate, ms (0 for an encoder).
-    estimator_ms
-        The time the estimator reported itself (its ``ms``), NaN if none.
-    """
-
-    theta_deg: FloatArray | None
-    confidence: float
-    capture_ms: float = 0.0
-    estimate_ms: float = 0.0
-    estimator_ms: float = float("nan")
-
-
-class MeasurementSource(Protocol):
-    """Where θ̂ comes from. ``reading`` is the plant's latest report; vision ignores it."""
-
-    def measure(self, frame_index: int, reading: PlantReading) -> Measurement:
-        """Measure after the plant step of a capture tick."""
-        ...
-
-
-class EncoderSensor:
-    """The joint encoder as a measurement source (the paper's bounds; unusable in surgery)."""
-
-    def measure(self, frame_index: int, reading: PlantReading) -> Measurement:
-        """The encoder reading (quantised), confidence 1."""
-        return Measurement(reading.encoder_deg, 1.0)
-
-
-class VisionSensor:
-    """Camera + pose estimator as a measurement source; it never looks at ``reading``.
-
-    Parameters
-    ----------
-    camera, estimator
-        See :class:`Camera` and :class:`PoseEstimator`.
-    n_joints
-        1 uses ``theta1_deg`` only; 2 uses both.
-    """
-
-    def __init__(self, camera: Camera, estimator: PoseEstimator, n_joints: int) -> None:
-        self.camera = camera
-        self.estimator = estimator
-        self.n_joints = n_joints
-
-    def measure(self, frame_index: int, reading: PlantReading) -> Measurement:
-        """Capture a frame and estimate the pose; a lost or non-finite estimate gives None."""
-        clock = time.perf_counter
-        t0 = clock()
-        image = self.camera.capture(frame_index)
-        t1 = clock()
-        if image is None:
-            return Measurement(None, 0.0, (t1 - t0) * 1e3)
-        est = self.estimator.estimate(image)
-        t2 = clock()
-        angles = np.array([est.theta1_deg, est.theta2_deg][: self.n_joints], dtype=np.float64)
-        conf = float(est.confidence)
-        own = float(getattr(est, "ms", float("nan")))
-        return Measurement(angles, conf, (t1 - t0) * 1e3, (t2 - t1) * 1e3, own)
-
-
-class SimulatedCamera:
-    """The endoscope camera of the simulated bench, looking at the plant it is attached to.
-
-    Parameters
-    ----------
-    renderer
-        An object with ``render(theta1_deg, theta2_deg, theta1_vel_deg_s, theta2_vel_deg_s,
-        frame_index)`` returning a frame with ``.image`` (e.g.
-        :class:`~endoservo.scene.EndoscopeRenderer`).
-    plant
-        The plant whose true state is filmed; it must expose ``theta_deg`` (J,), deg, as
-        :class:`~endoservo.plant.tsm.TendonSheathPlant` does. Or pass ``joint_state``.
-    joint_state
-        A callable returning the true joint angles (J,), deg, instead of ``plant``.
-    frame_period_s
-        Time between captures (s), for the motion-blur velocity: the velocity is the
-        difference of the angles at consecutive captures over this period (0 at the first).
-    """
-
-    def __init__(
-        self,
-        renderer: Any,
-        plant: Any = None,
-        *,
-        joint_state: Callable[[], FloatArray] | None = None,
-        frame_period_s: float = 1.0 / 30.0,
-    ) -> None:
-        if joint_state is None:
-            if plant is None or not hasattr(plant, "theta_deg"):
-                raise EndoservoError(
-                    "SimulatedCamera needs a plant exposing theta_deg, or joint_state=callable"
-                )
-            joint_state = lambda: plant.theta_deg  # noqa: E731
-        self.renderer = renderer
-        self._state = joint_state
-        self._period_s = check_range("frame_period_s", frame_period_s, 1e-4, 10.0, " s")
-        self._prev: FloatArray | None = None
-        self._prev_index = -1
-
-    def capture(self, frame_index: int) -> NDArray[np.uint8]:
-        """Render the instrument's current pose (velocity from the previous capture)."""
-        theta = np.zeros(2)
-        s = np.asarray(self._state(), dtype=np.float64)
-        theta[: s.shape[0]] = s
-        vel = np.zeros(2)
-        if self._prev is not None and frame_index > self._prev_index:
-            vel = (theta - self._prev) / ((frame_index - self._prev_index) * self._period_s)
-        self._prev, self._prev_index = theta, frame_index
-        clipped = np.clip(theta, -90.0, 90.0)
-        vel = np.clip(vel, -MAX_BLUR_SPEED_DEG_S, MAX_BLUR_SPEED_DEG_S)
-        frame = self.renderer.render(clipped[0], clipped[1], vel[0], vel[1], frame_index)
-        return frame.image
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -26,11 +26,11 @@ from endoservo.experiments.closed_loop import (
     VISION_COMPENSATORS,
     ClosedLoopConfig,
     ClosedLoopResult,
-    SimulatedCamera,
     closed_loop_metrics,
     run_closed_loop,
     sine_evaluation_mask,
 )
+from endoservo.experiments.sensors import SimulatedCamera
 from endoservo.experiments.trajectories import SineTrajectory
 from endoservo.plant.config import PlantConfig
 from endoservo.plant.tsm import TendonSheathPlant
