@@ -47,8 +47,57 @@ FloatArray = NDArray[np.float64]
 MIN_BRANCH_SAMPLES = 20
 
 
-class NoCompensation:
+class _OpenLoop:
+    """What the compensators that use no measurement share: joint limits, f, update().
+
+    Subclasses write θ_c − θ_d of each command into ``self._f`` and clamp their commands
+    with ``self._lo``, ``self._hi`` and ``self._last`` (:func:`clamp_command`).
+    """
+
+    def __init__(self, n_joints: int, joint_limits: JointLimits | None) -> None:
+        lim = joint_limits or JointLimits.hard(n_joints)
+        if lim.n_joints != n_joints:
+            raise EndoservoError(
+                f"joint_limits has {lim.n_joints} joints; expected {n_joints}, one per joint"
+            )
+        self._n = n_joints
+        self._lo = np.array(lim.low_deg)
+        self._hi = np.array(lim.high_deg)
+        self._last = np.zeros(n_joints)
+        self._f = np.zeros(n_joints)
+        self._f_view = self._f.view()
+        self._f_view.flags.writeable = False
+
+    @property
+    def n_joints(self) -> int:
+        """Number of joints."""
+        return self._n
+
+    @property
+    def correction_deg(self) -> FloatArray:
+        """θ_c − θ_d of the last command (J,), deg (read-only view)."""
+        return self._f_view
+
+    def reset(self) -> None:
+        """Back to rest at θ_d = 0."""
+        self._f[:] = 0.0
+        self._last[:] = np.clip(0.0, self._lo, self._hi)
+
+    def update(
+        self,
+        tick: int,
+        theta_d_deg: FloatArray,
+        measurement_deg: FloatArray | None,
+        confidence: float,
+    ) -> bool:
+        """Measurements are ignored (open loop); returns False."""
+        return False
+
+
+class NoCompensation(_OpenLoop):
     """θ_c = θ_d (clamped to the joint limits): the open loop, "without compensator".
+
+    Its correction f is always 0, also where the clamp binds.
 
     Parameters
     ----------
@@ -59,39 +108,7 @@ class NoCompensation:
     """
 
     def __init__(self, n_joints: int, joint_limits: JointLimits | None = None) -> None:
-        self._n = check_int("n_joints", n_joints, 1, 2)
-        lim = joint_limits or JointLimits.hard(self._n)
-        if lim.n_joints != self._n:
-            raise EndoservoError(f"joint_limits has {lim.n_joints} joints; expected {self._n}")
-        self._lo = np.array(lim.low_deg)
-        self._hi = np.array(lim.high_deg)
-        self._last = np.zeros(self._n)
-        self._f = np.zeros(self._n)
-        self._f.flags.writeable = False
-
-    @property
-    def n_joints(self) -> int:
-        """Number of joints."""
-        return self._n
-
-    @property
-    def correction_deg(self) -> FloatArray:
-        """Always 0 (J,)."""
-        return self._f
-
-    def reset(self) -> None:
-        """Nothing to forget but the last command."""
-        self._last[:] = np.clip(0.0, self._lo, self._hi)
-
-    def update(
-        self,
-        tick: int,
-        theta_d_deg: FloatArray,
-        measurement_deg: FloatArray | None,
-        confidence: float,
-    ) -> bool:
-        """Measurements are ignored; returns False."""
-        return False
+        super().__init__(check_int("n_joints", n_joints, 1, 2), joint_limits)
 
     def command(
         self, tick: int, theta_d_deg: FloatArray, out: FloatArray | None = None
@@ -243,7 +260,7 @@ class FeedForwardConfig:
         check_positive("moving_threshold_deg_s", self.moving_threshold_deg_s)
 
 
-class ModelFeedForward:
+class ModelFeedForward(_OpenLoop):
     """Inverse backlash feed-forward: θ_c = (θ_d − c)/g + ε·tanh(θ̇_d / v_s), clamped.
 
     Parameters
@@ -263,21 +280,13 @@ class ModelFeedForward:
         self.config = config or FeedForwardConfig()
         self._dt_s = check_positive("dt_s", dt_s)
         n = model.n_joints
-        lim = self.config.joint_limits or JointLimits.hard(n)
-        if lim.n_joints != n:
-            raise EndoservoError(f"joint_limits has {lim.n_joints} joints; the model has {n}")
-        self._lo = np.array(lim.low_deg)
-        self._hi = np.array(lim.high_deg)
+        super().__init__(n, self.config.joint_limits)
         self._inv_g = 1.0 / np.array(model.gain)
         self._eps = np.array(model.half_width_deg)
         self._c = np.array(model.offset_deg)
         self._inv_vs_dt = 1.0 / (self.config.velocity_scale_deg_s * self._dt_s)
         self._prev = np.zeros(n)
         self._tmp = np.zeros(n)
-        self._last = np.zeros(n)
-        self._f = np.zeros(n)
-        self._f_view = self._f.view()
-        self._f_view.flags.writeable = False
 
     @classmethod
     def identify(
@@ -313,31 +322,10 @@ class ModelFeedForward:
         )
         return cls(model, plant_config.dt_s, cfg)
 
-    @property
-    def n_joints(self) -> int:
-        """Number of joints."""
-        return self.model.n_joints
-
-    @property
-    def correction_deg(self) -> FloatArray:
-        """θ_c − θ_d of the last command (J,), deg (read-only view)."""
-        return self._f_view
-
     def reset(self) -> None:
         """Back to rest at θ_d = 0."""
+        super().reset()
         self._prev[:] = 0.0
-        self._f[:] = 0.0
-        self._last[:] = np.clip(0.0, self._lo, self._hi)
-
-    def update(
-        self,
-        tick: int,
-        theta_d_deg: FloatArray,
-        measurement_deg: FloatArray | None,
-        confidence: float,
-    ) -> bool:
-        """Measurements are ignored (open loop); returns False."""
-        return False
 
     def command(
         self, tick: int, theta_d_deg: FloatArray, out: FloatArray | None = None
