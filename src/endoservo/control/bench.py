@@ -24,7 +24,7 @@ class _TimedPlant:
 
     def __init__(self, plant: Any) -> None:
         self._plant = plant
-        self.step_s = 0.0
+        self.plant_s = 0.0
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._plant, name)
@@ -39,19 +39,19 @@ class _TimedPlant:
 
     def reset(self) -> None:
         self._plant.reset()
-        self.step_s = 0.0
+        self.plant_s = 0.0
+
+    def _timed(self, call: Any, theta_cmd_deg: Any) -> Any:
+        t0 = time.perf_counter()
+        out = call(theta_cmd_deg)
+        self.plant_s += time.perf_counter() - t0
+        return out
 
     def step(self, theta_cmd_deg: Any) -> Any:
-        t0 = time.perf_counter()
-        out = self._plant.step(theta_cmd_deg)
-        self.step_s += time.perf_counter() - t0
-        return out
+        return self._timed(self._plant.step, theta_cmd_deg)
 
     def simulate(self, theta_cmd_deg: Any) -> Any:
-        t0 = time.perf_counter()
-        out = self._plant.simulate(theta_cmd_deg)
-        self.step_s += time.perf_counter() - t0
-        return out
+        return self._timed(self._plant.simulate, theta_cmd_deg)
 
 
 def run_loop_benchmark(
@@ -124,9 +124,9 @@ def run_loop_benchmark(
         "wall_s": result.wall_s,
         "ticks": steps,
         "frames": frames,
-        "plant_step_us": 1e6 * timed.step_s / steps,
+        "plant_step_us": 1e6 * timed.plant_s / steps,
         "bare_plant_step_us": 1e6 * bare_s / steps,
-        "loop_overhead_us": 1e6 * (result.wall_s - timed.step_s - vision_s) / steps,
+        "loop_overhead_us": 1e6 * (result.wall_s - timed.plant_s - vision_s) / steps,
         "capture_ms_p50": pct(result.capture_ms, 50.0),
         "estimate_ms_p50": pct(result.estimate_ms, 50.0),
         "estimate_ms_p99": pct(result.estimate_ms, 99.0),
