@@ -1,5 +1,6 @@
 """Bad input gets a clear error naming the parameter, the value and what is valid."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -117,3 +118,22 @@ def test_malformed_recordings_rejected(tmp_path, text, match):
 def test_missing_recording_rejected(tmp_path):
     with pytest.raises(EndoservoError, match="does not exist"):
         load_recording(tmp_path / "nope.csv")
+
+
+def test_restore_rejects_foreign_or_corrupt_state():
+    plant = TendonSheathPlant(PlantConfig(), 0.0)
+    state = plant.snapshot()
+    with pytest.raises(EndoservoError, match=r"state is a dict, not a PlantState"):
+        plant.restore({"y": state.y})
+    bad_shape = dataclasses.replace(state, motor_deg=np.zeros((3, 2)))
+    match = r"state.motor_deg has shape \(3, 2\); expected \(2, 2\)"
+    with pytest.raises(EndoservoError, match=match):
+        plant.restore(bad_shape)
+    nan_y = state.y.copy()
+    nan_y[0, 0] = np.nan
+    with pytest.raises(EndoservoError, match=r"state.y contains NaN"):
+        plant.restore(dataclasses.replace(state, y=nan_y))
+    bad_slip = state.slip.copy()
+    bad_slip[0, 0] = 3
+    with pytest.raises(EndoservoError, match=r"state.slip has values outside"):
+        plant.restore(dataclasses.replace(state, slip=bad_slip))

@@ -198,6 +198,21 @@ def test_deterministic_and_resettable():
     np.testing.assert_array_equal(a, p1.simulate(cmd).theta_deg)
 
 
+def test_snapshot_restore_continues_exactly():
+    cfg = PlantConfig()
+    cmd = SineTrajectory(periods=2).sample(cfg.dt_s)[1][:2000]
+    whole = TendonSheathPlant(cfg, 180.0).simulate(cmd).theta_deg
+    p = TendonSheathPlant(cfg, 180.0)
+    p.simulate(cmd[:1200])  # mid-motion: some nodes slip, tendons are stretched
+    state = p.snapshot()
+    assert np.any(state.slip != 0)
+    p.simulate(cmd[:300] * -1.0)  # wander off
+    p.restore(state)
+    np.testing.assert_array_equal(p.simulate(cmd[1200:]).theta_deg, whole[1200:])
+    # The snapshot is a copy, not a view of the live state.
+    assert not np.shares_memory(state.y, p._y)
+
+
 def test_step_equals_simulate():
     cfg = PlantConfig()
     cmd = SineTrajectory(periods=2).sample(cfg.dt_s)[1][:500]

@@ -272,7 +272,9 @@ class ClosedLoopResult:
         return out
 
 
-def _check_trajectory(trajectory: Any, plant: Plant) -> tuple[FloatArray, FloatArray]:
+def check_trajectory(trajectory: Any, plant: Plant) -> tuple[FloatArray, FloatArray]:
+    """Validate a trajectory for ``plant``: ``(t_s (T,), theta_d_deg (T, J))``, finite,
+    within ±90° and sampled at the plant's dt (a :class:`SineTrajectory` is sampled)."""
     if isinstance(trajectory, SineTrajectory):
         trajectory = trajectory.sample(plant.dt_s)
     try:
@@ -334,7 +336,7 @@ def run_closed_loop(
     -------
     ClosedLoopResult
     """
-    t_s, theta_d = _check_trajectory(trajectory, plant)
+    t_s, theta_d = check_trajectory(trajectory, plant)
     n_ticks, n_j = theta_d.shape
     schedule = config.schedule()
     if abs(plant.dt_s * schedule.control_rate_hz - 1.0) > 1e-6:

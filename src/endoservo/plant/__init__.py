@@ -1,0 +1,3 @@
+"""The tendon-sheath plant: physics kernels (:mod:`.physics`), the stateful plant
+(:mod:`.tsm`), its configuration and profiles, the Bouc-Wen baseline, fitting to the
+bench recordings (:mod:`.fit`, :mod:`.recordings`) and the plant benchmark."""

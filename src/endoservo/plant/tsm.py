@@ -73,6 +73,29 @@ class PlantTrajectory:
     tension_n: FloatArray
 
 
+@dataclass(frozen=True)
+class PlantState:
+    """A copy of a :class:`TendonSheathPlant`'s full state (J joints, M = 2N + 1 nodes).
+
+    For model-based analysis (look-ahead, observers): :meth:`TendonSheathPlant.snapshot`
+    takes one and :meth:`TendonSheathPlant.restore` puts it back, after which the plant
+    continues exactly as it would have from that instant.
+
+    Attributes
+    ----------
+    y
+        Node displacements (J, M): tendon nodes in mm, the joint angle (index N) in rad.
+    slip
+        Stick (0) or slip direction (±1) of every node (J, M), int8.
+    motor_deg
+        Motor positions (J, 2), deg.
+    """
+
+    y: FloatArray
+    slip: NDArray[np.int8]
+    motor_deg: FloatArray
+
+
 @runtime_checkable
 class Plant(Protocol):
     """What every plant (simulated or real) offers the closed loop."""
@@ -199,6 +222,34 @@ class TendonSheathPlant:
         self._q[:, 0] = k.q_a0_deg
         self._q[:, 1] = k.q_b0_deg
         self._stats[:] = 0.0
+
+    def snapshot(self) -> PlantState:
+        """A copy of the full state (see :class:`PlantState`); the solver counters excluded."""
+        return PlantState(y=self._y.copy(), slip=self._slip.copy(), motor_deg=self._q.copy())
+
+    def restore(self, state: PlantState) -> None:
+        """Put back a state taken by :meth:`snapshot` of a plant with the same config."""
+        if not isinstance(state, PlantState):
+            raise EndoservoError(
+                f"state is a {type(state).__name__}, not a PlantState; take one with snapshot()"
+            )
+        for name, value, target in (
+            ("state.y", state.y, self._y),
+            ("state.slip", state.slip, self._slip),
+            ("state.motor_deg", state.motor_deg, self._q),
+        ):
+            arr = np.asarray(value)
+            if arr.shape != target.shape:
+                raise EndoservoError(
+                    f"{name} has shape {arr.shape}; expected {target.shape} for this plant"
+                )
+            if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+                raise EndoservoError(f"{name} contains NaN or infinity; valid: finite values")
+        if not np.isin(state.slip, (-1, 0, 1)).all():
+            raise EndoservoError("state.slip has values outside {-1, 0, 1}")
+        self._y[:] = state.y
+        self._slip[:] = state.slip
+        self._q[:] = state.motor_deg
 
     @property
     def theta_deg(self) -> FloatArray:

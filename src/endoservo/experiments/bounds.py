@@ -1,0 +1,170 @@
+"""How well *any* controller could track, given the correction limit: a preview inversion.
+
+Table II's encoder bounds show what the paper's PID reaches with a perfect measurement.
+This module asks a stronger question: what would a controller reach that knows the
+plant exactly (its model, its full internal state, the sheath's bend) and sees the master
+trajectory ``horizon_ticks`` ahead, but whose command must stay within
+``lead_limit_deg`` of θ_d, as every compensator here is limited (|θ_c − θ_d| = |f|)?
+
+At every control tick the inversion chooses the constant command that, held for the
+next ``horizon_ticks``, brings the joint to θ_d at the end of the horizon. It finds it by
+a damped fixed-point iteration on look-ahead simulations of the plant itself
+(:meth:`~endoservo.plant.tsm.TendonSheathPlant.snapshot` and ``restore``), applies it for
+one tick, and repeats (receding horizon). The iteration, not the plant, saturates at the
+limit: the command is clamped to ``θ_d ± lead_limit_deg`` and to the joint range.
+
+This is an oracle for analysis, not a compensator: no real controller has the plant's
+state. It is greedy, so it bounds nothing rigorously; it shows how much of a miss is due
+to the limit rather than to the controller. ``scripts/bounds_at_270.py`` uses it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from endoservo.control.compensator import JointLimits
+from endoservo.errors import EndoservoError, check_int, check_positive, check_range
+from endoservo.experiments.closed_loop import check_trajectory
+from endoservo.experiments.metrics import hysteresis_size_deg, rmse_deg
+from endoservo.plant.tsm import TendonSheathPlant
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class InversionResult:
+    """One preview-inversion trial (T ticks, J joints).
+
+    Attributes
+    ----------
+    t_s
+        Times (T,), s.
+    theta_d_deg
+        Desired angles (T, J), deg.
+    theta_deg
+        True joint angles after each tick (T, J), deg.
+    theta_cmd_deg
+        The commands applied (T, J), deg; ``|θ_cmd − θ_d| <= lead_limit_deg``.
+    lead_limit_deg
+        The limit the commands kept (``None``: the joint range only).
+    horizon_ticks
+        The preview horizon.
+    """
+
+    t_s: FloatArray
+    theta_d_deg: FloatArray
+    theta_deg: FloatArray
+    theta_cmd_deg: FloatArray
+    lead_limit_deg: float | None
+    horizon_ticks: int
+
+    def metrics(self, evaluated_mask: NDArray[np.bool_]) -> list[dict[str, Any]]:
+        """Per joint: ``joint`` (1-based), ``hysteresis_size_deg``, ``rmse_deg`` and
+        ``max_abs_lead_deg`` (max |θ_cmd − θ_d|) over the masked ticks."""
+        m = np.asarray(evaluated_mask, dtype=bool)
+        if m.shape != self.t_s.shape or not m.any():
+            raise EndoservoError(
+                f"evaluated_mask has shape {m.shape}; expected {self.t_s.shape} selecting >= 1 tick"
+            )
+        rows = []
+        for j in range(self.theta_deg.shape[1]):
+            d, a = self.theta_d_deg[:, j], self.theta_deg[:, j]
+            lead = np.abs(self.theta_cmd_deg[m, j] - d[m])
+            rows.append({
+                "joint": j + 1,
+                "hysteresis_size_deg": hysteresis_size_deg(d, a, m),
+                "rmse_deg": rmse_deg(d, a, m),
+                "max_abs_lead_deg": float(lead.max()),
+            })  # fmt: skip
+        return rows
+
+
+def preview_inversion(
+    plant: TendonSheathPlant,
+    trajectory: Any,
+    *,
+    horizon_ticks: int = 100,
+    lead_limit_deg: float | None = 15.0,
+    gain: float = 0.5,
+    max_iterations: int = 6,
+    tolerance_deg: float = 0.02,
+    progress: Callable[[int, int], None] | None = None,
+) -> InversionResult:
+    """Track ``trajectory`` by receding-horizon inversion of the plant itself (module doc).
+
+    Parameters
+    ----------
+    plant
+        The plant; it is reset first and simulated ahead at every tick (its state is
+        restored after each look-ahead, so it ends as if only the applied commands ran).
+    trajectory
+        A :class:`~endoservo.experiments.trajectories.SineTrajectory`, or
+        ``(t_s (T,), theta_d_deg (T, J))`` at the plant's dt.
+    horizon_ticks
+        Preview: the command held for this many ticks must reach θ_d at their end (>= 1).
+    lead_limit_deg
+        Largest |θ_c − θ_d|, deg (> 0), or ``None`` for the joint range alone.
+    gain
+        Step of the fixed-point iteration on the look-ahead error, in (0, 2].
+    max_iterations
+        Look-aheads per tick (>= 1).
+    tolerance_deg
+        Stop iterating when every joint's look-ahead error is below this, deg (> 0).
+    progress
+        Called as ``progress(ticks_done, ticks_total)`` every 1000 ticks and at the end.
+
+    Returns
+    -------
+    InversionResult
+    """
+    if not isinstance(plant, TendonSheathPlant):
+        raise EndoservoError(f"plant={plant!r} is not a TendonSheathPlant (needs snapshot)")
+    horizon = check_int("horizon_ticks", horizon_ticks, 1, 100_000)
+    if lead_limit_deg is not None:
+        check_positive("lead_limit_deg", lead_limit_deg)
+    step_gain = check_range("gain", gain, 1e-6, 2.0)
+    iterations = check_int("max_iterations", max_iterations, 1, 1000)
+    tol = check_positive("tolerance_deg", tolerance_deg)
+    t_s, theta_d = check_trajectory(trajectory, plant)
+    n_ticks, n_j = theta_d.shape
+    limits = JointLimits.hard(n_j)
+    joint_lo, joint_hi = np.asarray(limits.low_deg), np.asarray(limits.high_deg)
+    lead = np.inf if lead_limit_deg is None else float(lead_limit_deg)
+    # The target at the end of the horizon, holding the last sample past the end.
+    ahead = np.vstack([theta_d, np.repeat(theta_d[-1:], horizon, axis=0)])
+
+    plant.reset()
+    theta = np.empty((n_ticks, n_j))
+    cmd_log = np.empty((n_ticks, n_j))
+    cmd = theta_d[0].copy()
+    for k in range(n_ticks):
+        lo = np.maximum(theta_d[k] - lead, joint_lo)
+        hi = np.minimum(theta_d[k] + lead, joint_hi)
+        target = ahead[k + horizon]
+        # Warm start: last tick's command, moved as the target moves.
+        cmd = np.clip(cmd + (target - ahead[k + horizon - 1]), lo, hi)
+        state = plant.snapshot()
+        for _ in range(iterations):
+            reached = plant.simulate(np.repeat(cmd[None], horizon, axis=0)).theta_deg[-1]
+            plant.restore(state)
+            err = target - reached
+            if np.abs(err).max() < tol:
+                break
+            cmd = np.clip(cmd + step_gain * err, lo, hi)
+        cmd_log[k] = cmd
+        theta[k] = plant.step(cmd).theta_deg
+        if progress is not None and ((k + 1) % 1000 == 0 or k + 1 == n_ticks):
+            progress(k + 1, n_ticks)
+    return InversionResult(
+        t_s=t_s,
+        theta_d_deg=theta_d,
+        theta_deg=theta,
+        theta_cmd_deg=cmd_log,
+        lead_limit_deg=lead_limit_deg,
+        horizon_ticks=horizon,
+    )
