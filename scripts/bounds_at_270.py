@@ -12,9 +12,10 @@ involved, and prints the hysteresis size per joint for:
 
 each on the profile as shipped and on the same profile with the joint damping set to
 ~0. With ``--oracle`` it then runs :func:`~endoservo.experiments.bounds.preview_inversion`
-(the exact plant, its full state and 100 ms of preview) with the command kept within
-15, 25 and 40° of θ_d and within the joint range alone: roughly what a controller with
-perfect knowledge could reach under each limit (it is greedy: an indication, not a proof).
+(the exact plant, its full state and 100 ms of preview, holding f as the compensators
+do): with |f| <= 15° at each of the paper's bends, and with |f| <= 25° and 40° at 270°.
+That is roughly what a controller with perfect knowledge could reach under each limit
+(it is greedy: an indication, not a proof).
 
 The joint damping was identified on the real recordings (``recorded`` profile) and
 kept in ``paper``; with the pulled tendon passing e^(−μΦ) ≈ 8 % of its tension through
@@ -22,7 +23,7 @@ kept in ``paper``; with the pulled tendon passing e^(−μΦ) ≈ 8 % of its ten
 feedback on the error can undo.
 
     .venv/bin/python scripts/bounds_at_270.py            # about 30 s
-    .venv/bin/python scripts/bounds_at_270.py --oracle   # about 2 min more on 2 cores
+    .venv/bin/python scripts/bounds_at_270.py --oracle   # about 6 min in all on 2 cores
 """
 
 from __future__ import annotations
@@ -45,21 +46,23 @@ from endoservo.plant.tsm import TendonSheathPlant
 BEND_DEG = 270.0
 #: Stands in for "no joint damping" (the config requires a positive value), N·mm·s/rad.
 NO_DAMPING_NMMS_PER_RAD = 1e-6
-#: Correction limits of the oracle, deg (None: the joint range alone).
-ORACLE_LEAD_LIMITS_DEG = (15.0, 25.0, 40.0, None)
-#: The oracle's preview, ticks (100 ms; 40-150 ms give the same θ2 at the 15° limit).
+#: The oracle's runs: (bend, limit on |f|), deg.
+ORACLE_RUNS = ((0.0, 15.0), (90.0, 15.0), (180.0, 15.0), (270.0, 15.0), (270.0, 25.0),
+               (270.0, 40.0))  # fmt: skip
+#: The oracle's preview, ticks (100 ms).
 ORACLE_HORIZON_TICKS = 100
 
 
-def oracle_row(lead_limit_deg: float | None) -> str:
-    """One oracle run at 270° on the ``paper`` profile, formatted θ1 / θ2."""
+def oracle_row(run: tuple[float, float]) -> str:
+    """One oracle run on the ``paper`` profile, formatted θ1 / θ2."""
+    bend_deg, lead_limit_deg = run
     traj = reference_sine(2, periods=4)
-    plant = TendonSheathPlant(load_profile("paper").plant, BEND_DEG)
+    plant = TendonSheathPlant(load_profile("paper").plant, bend_deg)
     res = preview_inversion(
         plant, traj, horizon_ticks=ORACLE_HORIZON_TICKS, lead_limit_deg=lead_limit_deg
     )
     rows = res.metrics(sine_evaluation_mask(res.t_s, traj))
-    label = "joint range" if lead_limit_deg is None else f"|θc − θd| <= {lead_limit_deg:g}°"
+    label = f"{bend_deg:g}°, |f| <= {lead_limit_deg:g}°"
     return f"{label:<22} " + " / ".join(f"{r['hysteresis_size_deg']:5.2f}" for r in rows)
 
 
@@ -84,9 +87,9 @@ def main() -> None:
         print(f"{name:<18} {cells[0]:>15} {cells[1]:>18}")
     if "--oracle" in sys.argv[1:]:
         print(f"\npreview inversion of the exact plant ({ORACLE_HORIZON_TICKS} ms preview), "
-              "paper profile, θ1 / θ2 (deg)")  # fmt: skip
+              "paper profile, hysteresis size θ1 / θ2 (deg)")  # fmt: skip
         with ProcessPoolExecutor(max_workers=2) as pool:
-            for row in pool.map(oracle_row, ORACLE_LEAD_LIMITS_DEG):
+            for row in pool.map(oracle_row, ORACLE_RUNS):
                 print(row)
 
 

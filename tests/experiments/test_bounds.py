@@ -38,16 +38,17 @@ def test_inversion_beats_open_loop_and_the_limit_binds(limited):
     plant, res = limited
     mask = res.t_s > TRAJ.period_s
     open_loop = TendonSheathPlant(CONFIG, 180.0).simulate(res.theta_d_deg).theta_deg
-    loose = preview_inversion(plant, TRAJ, horizon_ticks=40, lead_limit_deg=None)
+    wider = preview_inversion(plant, TRAJ, horizon_ticks=40, lead_limit_deg=20.0)
     for j in range(2):
         none = hysteresis_size_deg(res.theta_d_deg[:, j], open_loop[:, j], mask)
         lim = hysteresis_size_deg(res.theta_d_deg[:, j], res.theta_deg[:, j], mask)
-        free = hysteresis_size_deg(loose.theta_d_deg[:, j], loose.theta_deg[:, j], mask)
-        # Open loop leaves about 25° at 180°; the limited inversion about 6-8°.
-        assert lim < 0.4 * none, (j, lim, none)
-        assert free < 0.4 * none, (j, free, none)
-    # Without the limit the inversion leads by more than 10°: the limit was binding.
-    assert np.abs(loose.theta_cmd_deg - loose.theta_d_deg).max() > 10.0
+        wide = hysteresis_size_deg(wider.theta_d_deg[:, j], wider.theta_deg[:, j], mask)
+        # Open loop leaves about 25° at 180°; the inversion 6-8° at the 10° limit and
+        # about 4° at 20°.
+        assert lim < 0.35 * none, (j, lim, none)
+        assert wide < 0.8 * lim, (j, wide, lim)
+    # With a 20° limit the inversion leads by more than 10°: the 10° limit was binding.
+    assert np.abs(wider.theta_cmd_deg - wider.theta_d_deg).max() > 10.0
     rows = res.metrics(mask)
     assert [r["joint"] for r in rows] == [1, 2]
     assert max(r["max_abs_lead_deg"] for r in rows) <= 10.0 + 1e-9

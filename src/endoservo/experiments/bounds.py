@@ -1,4 +1,4 @@
-"""How well *any* controller could track, given the correction limit: a preview inversion.
+"""How well a controller that knew the plant could track under a correction limit.
 
 Table II's encoder bounds show what the paper's PID reaches with a perfect measurement.
 This module asks a stronger question: what would a controller reach that knows the
@@ -6,16 +6,19 @@ plant exactly (its model, its full internal state, the sheath's bend) and sees t
 trajectory ``horizon_ticks`` ahead, but whose command must stay within
 ``lead_limit_deg`` of θ_d, as every compensator here is limited (|θ_c − θ_d| = |f|)?
 
-At every control tick the inversion chooses the constant command that, held for the
-next ``horizon_ticks``, brings the joint to θ_d at the end of the horizon. It finds it by
-a damped fixed-point iteration on look-ahead simulations of the plant itself
-(:meth:`~endoservo.plant.tsm.TendonSheathPlant.snapshot` and ``restore``), applies it for
-one tick, and repeats (receding horizon). The iteration, not the plant, saturates at the
-limit: the command is clamped to ``θ_d ± lead_limit_deg`` and to the joint range.
+At every control tick the inversion chooses the correction f that, held for the next
+``horizon_ticks`` as the compensators hold theirs (θ_c = θ_d + f along the desired path),
+brings the joint to θ_d at the end of the horizon. It finds f by a damped fixed-point
+iteration on look-ahead simulations of the plant itself
+(:meth:`~endoservo.plant.tsm.TendonSheathPlant.snapshot` and ``restore``), applies
+θ_d + f for one tick, and repeats (receding horizon). f is clamped to
+``±lead_limit_deg`` and the command to the joint range.
 
 This is an oracle for analysis, not a compensator: no real controller has the plant's
 state. It is greedy, so it bounds nothing rigorously; it shows how much of a miss is due
-to the limit rather than to the controller. ``scripts/bounds_at_270.py`` uses it.
+to the limit rather than to the controller. Without a limit the iteration can run away
+(f grows until the command saturates at the joint range), so keep one.
+``scripts/bounds_at_270.py`` uses it.
 """
 
 from __future__ import annotations
@@ -106,9 +109,9 @@ def preview_inversion(
         A :class:`~endoservo.experiments.trajectories.SineTrajectory`, or
         ``(t_s (T,), theta_d_deg (T, J))`` at the plant's dt.
     horizon_ticks
-        Preview: the command held for this many ticks must reach θ_d at their end (>= 1).
+        Preview: f held for this many ticks must bring θ to θ_d at their end (>= 1).
     lead_limit_deg
-        Largest |θ_c − θ_d|, deg (> 0), or ``None`` for the joint range alone.
+        Largest |f| = |θ_c − θ_d|, deg (> 0), or ``None`` for the joint range alone.
     gain
         Step of the fixed-point iteration on the look-ahead error, in (0, 2].
     max_iterations
@@ -135,29 +138,30 @@ def preview_inversion(
     limits = JointLimits.hard(n_j)
     joint_lo, joint_hi = np.asarray(limits.low_deg), np.asarray(limits.high_deg)
     lead = np.inf if lead_limit_deg is None else float(lead_limit_deg)
-    # The target at the end of the horizon, holding the last sample past the end.
+    # The desired path over every horizon, holding the last sample past the end.
     ahead = np.vstack([theta_d, np.repeat(theta_d[-1:], horizon, axis=0)])
 
     plant.reset()
     theta = np.empty((n_ticks, n_j))
     cmd_log = np.empty((n_ticks, n_j))
-    cmd = theta_d[0].copy()
+    f = np.zeros(n_j)
     for k in range(n_ticks):
-        lo = np.maximum(theta_d[k] - lead, joint_lo)
-        hi = np.minimum(theta_d[k] + lead, joint_hi)
+        path = ahead[k : k + horizon]  # θ_d at the ticks the look-ahead commands
         target = ahead[k + horizon]
-        # Warm start: last tick's command, moved as the target moves.
-        cmd = np.clip(cmd + (target - ahead[k + horizon - 1]), lo, hi)
         state = plant.snapshot()
         for _ in range(iterations):
-            reached = plant.simulate(np.repeat(cmd[None], horizon, axis=0)).theta_deg[-1]
+            cmd = np.clip(path + f, joint_lo, joint_hi)
+            reached = plant.simulate(cmd).theta_deg[-1]
             plant.restore(state)
             err = target - reached
             if np.abs(err).max() < tol:
                 break
-            cmd = np.clip(cmd + step_gain * err, lo, hi)
-        cmd_log[k] = cmd
-        theta[k] = plant.step(cmd).theta_deg
+            f_next = np.clip(f + step_gain * err, -lead, lead)
+            if np.array_equal(f_next, f):  # held at the limit: nothing left to try
+                break
+            f = f_next
+        cmd_log[k] = np.clip(theta_d[k] + f, joint_lo, joint_hi)
+        theta[k] = plant.step(cmd_log[k]).theta_deg
         if progress is not None and ((k + 1) % 1000 == 0 or k + 1 == n_ticks):
             progress(k + 1, n_ticks)
     return InversionResult(
