@@ -199,6 +199,25 @@ def test_different_seeds_and_frames_differ(endoscope: EndoscopeRenderer) -> None
     assert (a.mask ^ b.mask).sum() > 100  # a different "physical" instrument
 
 
+def test_colour_coverage_equals_depth_coverage(endoscope: EndoscopeRenderer) -> None:
+    # The renderer takes "drawn" from the colour (grey > 0) instead of reading depth back.
+    # That holds because the scene is black and the ambient floor is >= 5 DN; check both.
+    canvas, model = endoscope._canvas, endoscope._model
+    rng = np.random.default_rng(5)
+    poses = [(-90.0, -90.0), (90.0, 90.0), (0.0, 0.0)] + [
+        tuple(p) for p in rng.uniform(-90, 90, (60, 2))
+    ]
+    for t1, t2 in poses:
+        model.set_pose(t1, t2)
+        canvas.render(model.data, depth=True)
+        drawn = canvas.depth < 1.0
+        grey = cv2.cvtColor(canvas.rgb, cv2.COLOR_RGB2GRAY) > 0
+        assert drawn.any()
+        assert np.array_equal(grey, drawn), (t1, t2, int((grey ^ drawn).sum()))
+        assert canvas.rgb.max(axis=2)[drawn].min() >= 5
+        assert not canvas.rgb[~drawn].any()
+
+
 def test_mask_is_pixel_aligned_with_the_image(clean_endoscope: EndoscopeRenderer) -> None:
     frame = clean_endoscope.render(30.0, 20.0)
     bg = clean_endoscope._background  # the clean config leaves the background untouched

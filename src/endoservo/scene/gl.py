@@ -36,7 +36,9 @@ class GLCanvas:
     Parameters
     ----------
     model
-        The model; its offscreen buffer is enlarged if needed before the context is made.
+        The model; its offscreen buffer size is set to ``size`` before the context is
+        made (each context allocates its own buffer then, so one model can serve canvases
+        of several sizes). A buffer larger than the viewport would cost clearing time.
     camera_id
         The fixed camera to render from.
     size
@@ -55,8 +57,7 @@ class GLCanvas:
     ) -> None:
         width, height = size
         glob = model.vis.global_
-        glob.offwidth = max(int(glob.offwidth), width)
-        glob.offheight = max(int(glob.offheight), height)
+        glob.offwidth, glob.offheight = width, height
         self._model = model
         self._ctx = GLContext(width, height)
         self._ctx.make_current()

@@ -280,7 +280,6 @@ class EndoscopeRenderer(_InstrumentView):
         self._canvas = GLCanvas(self._model.model, self._model.camera_id, self._lens.canvas_size)
         cw, ch = self._lens.canvas_size
         self._layer_src = np.empty((ch, cw, 4), np.uint8)
-        self._cover = np.empty((ch, cw), bool)
         self._background = np.ascontiguousarray(bg)
         blurred = cv2.GaussianBlur(bg, (0, 0), 0.04 * w)
         self._environment = cv2.convertScaleAbs(blurred, alpha=ENVIRONMENT_REFLECTANCE)
@@ -366,14 +365,17 @@ class EndoscopeRenderer(_InstrumentView):
         clock = time.perf_counter
         t0 = clock()
 
-        # 1. Render colour + depth on the pinhole canvas (bottom-up rows), and pack the
-        #    colour with the coverage (depth < 1 where the instrument was drawn) as RGBA.
+        # 1. Render colour on the pinhole canvas (bottom-up rows), and pack it with the
+        #    coverage as RGBA. The scene behind the instrument is black, and every drawn
+        #    pixel carries at least the headlight's ambient (13-14 DN in its largest
+        #    channel; OpenCV's grey is > 0 from 5 DN in any channel). So grey > 0 is
+        #    exactly "drawn" (depth < 1), which saves the depth readback.
         self._model.set_pose(t1, t2)
         canvas = self._canvas
-        canvas.render(self._model.data, depth=True)
+        canvas.render(self._model.data)
         src = self._layer_src
-        cover = cv2.compare(canvas.depth, 1.0, cv2.CMP_LT)
         cv2.cvtColor(canvas.rgb, cv2.COLOR_RGB2RGBA, dst=src)
+        cover = cv2.compare(cv2.cvtColor(canvas.rgb, cv2.COLOR_RGB2GRAY), 0, cv2.CMP_GT)
         cv2.insertChannel(cover, src, 3)
         t_render = clock()
 
