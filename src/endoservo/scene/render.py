@@ -13,14 +13,15 @@ lens distortion included. A CAD silhouette of any ``size`` shows the full calibr
 horizontally, exactly as ``cv2.resize`` of an endoscope frame to 100x100 would).
 
 Compositing. The endoscope renders the metallic instrument under the endoscope's own
-lights over an empty (black) scene, in one pass that returns colour and depth. Depth gives
-the instrument's coverage, which goes through the same lens remap as the colour (so the
-returned mask is pixel-aligned with the image) and is then used as alpha to composite the
-instrument over the background image. The background is a flat photo-like backdrop in
-image space (a user's photo from a real endoscope already carries its lens distortion,
-so it is not distorted again). Polished steel also mirrors its surroundings: a blurred copy
-of the background, weighted by coverage (``ENVIRONMENT_REFLECTANCE``), is added on the
-instrument.
+lights over an empty (black) scene, in one colour pass. The non-black pixels are the
+instrument's coverage (every drawn pixel is lit at least by the headlight's ambient, so
+this equals depth < 1 without reading depth back). The coverage goes through the same
+lens remap as the colour (so the returned mask is pixel-aligned with the image) and is
+then used as alpha to composite the instrument over the background image. The
+background is a flat photo-like backdrop in image space (a user's photo from a real
+endoscope already carries its lens distortion, so it is not distorted again). Polished
+steel also mirrors its surroundings: a blurred copy of the background, weighted by
+coverage (``ENVIRONMENT_REFLECTANCE``), is added on the instrument.
 
 Motion blur. The tip's image-space displacement over the exposure (``exposure_s`` times
 the joint velocities, centred on the pose) sets a line kernel; the blurred instrument
