@@ -24,6 +24,12 @@ MAX_SHEATH_BEND_DEG = 720.0
 class TendonSheathParams:
     """Physical parameters shared by every tendon of the instrument.
 
+    The defaults are a generic, soft (EA = 1 kN) tendon: its friction dead zone swallows
+    most of the motion (at 0° bend the joint sweeps about 8° of a 55° peak-to-peak
+    command). That suits unit tests of the mechanics, not experiments. For an instrument
+    that behaves like the bench, use a fitted profile: ``load_profile("paper").plant``
+    or ``"recorded"`` (:mod:`endoservo.plant.profiles`).
+
     Attributes
     ----------
     friction_coefficient
