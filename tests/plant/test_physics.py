@@ -21,6 +21,7 @@ from endoservo.plant.config import (
     TendonSheathParams,
     total_bend_rad,
 )
+from endoservo.plant.profiles import load_profile
 from endoservo.plant.tsm import TendonSheathPlant
 
 CAPSTAN_REL_TOL = 0.01  # the 1 %
@@ -199,16 +200,17 @@ def test_deterministic_and_resettable():
 
 
 def test_snapshot_restore_continues_exactly():
-    cfg = PlantConfig()
-    cmd = SineTrajectory(periods=2).sample(cfg.dt_s)[1][:2000]
+    cfg = load_profile("paper").plant  # a joint that moves (the default tendon barely does)
+    cmd = SineTrajectory(periods=2).sample(cfg.dt_s)[1]
     whole = TendonSheathPlant(cfg, 180.0).simulate(cmd).theta_deg
+    assert np.ptp(whole[6000:], axis=0).min() > 20.0
     p = TendonSheathPlant(cfg, 180.0)
-    p.simulate(cmd[:1200])  # mid-motion: some nodes slip, tendons are stretched
+    p.simulate(cmd[:6000])  # mid-motion: some nodes slip, tendons are stretched
     state = p.snapshot()
     assert np.any(state.slip != 0)
     p.simulate(cmd[:300] * -1.0)  # wander off
     p.restore(state)
-    np.testing.assert_array_equal(p.simulate(cmd[1200:]).theta_deg, whole[1200:])
+    np.testing.assert_array_equal(p.simulate(cmd[6000:]).theta_deg, whole[6000:])
     # The snapshot is a copy, not a view of the live state.
     assert not np.shares_memory(state.y, p._y)
 

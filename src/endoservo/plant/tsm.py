@@ -86,7 +86,9 @@ class PlantState:
     y
         Node displacements (J, M): tendon nodes in mm, the joint angle (index N) in rad.
     slip
-        Stick (0) or slip direction (±1) of every node (J, M), int8.
+        Stick (0) or slip direction (±1) of every node (J, M), int8, after the last
+        step. Each step's problem has a unique solution, so this is only the solver's
+        warm start: it saves iterations, it does not change the trajectory.
     motor_deg
         Motor positions (J, 2), deg.
     """
