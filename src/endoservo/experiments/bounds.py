@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from endoservo.control.compensator import JointLimits
+from endoservo.control.compensator import HARD_LIMIT_DEG
 from endoservo.errors import EndoservoError, check_int, check_positive, check_range
 from endoservo.experiments.closed_loop import check_trajectory
 from endoservo.experiments.metrics import hysteresis_size_deg, rmse_deg
@@ -135,8 +135,6 @@ def preview_inversion(
     tol = check_positive("tolerance_deg", tolerance_deg)
     t_s, theta_d = check_trajectory(trajectory, plant)
     n_ticks, n_j = theta_d.shape
-    limits = JointLimits.hard(n_j)
-    joint_lo, joint_hi = np.asarray(limits.low_deg), np.asarray(limits.high_deg)
     lead = np.inf if lead_limit_deg is None else float(lead_limit_deg)
     # The desired path over every horizon, holding the last sample past the end.
     ahead = np.vstack([theta_d, np.repeat(theta_d[-1:], horizon, axis=0)])
@@ -150,7 +148,7 @@ def preview_inversion(
         target = ahead[k + horizon]
         state = plant.snapshot()
         for _ in range(iterations):
-            cmd = np.clip(path + f, joint_lo, joint_hi)
+            cmd = np.clip(path + f, -HARD_LIMIT_DEG, HARD_LIMIT_DEG)
             reached = plant.simulate(cmd).theta_deg[-1]
             plant.restore(state)
             err = target - reached
@@ -160,7 +158,7 @@ def preview_inversion(
             if np.array_equal(f_next, f):  # held at the limit: nothing left to try
                 break
             f = f_next
-        cmd_log[k] = np.clip(theta_d[k] + f, joint_lo, joint_hi)
+        cmd_log[k] = np.clip(theta_d[k] + f, -HARD_LIMIT_DEG, HARD_LIMIT_DEG)
         theta[k] = plant.step(cmd_log[k]).theta_deg
         if progress is not None and ((k + 1) % 1000 == 0 or k + 1 == n_ticks):
             progress(k + 1, n_ticks)
