@@ -62,7 +62,7 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import NDArray
 
 from endoservo.errors import (
     EndoservoError,
@@ -590,13 +590,3 @@ def clamp_command(out: FloatArray, lo: FloatArray, hi: FloatArray, last: FloatAr
         out[bad] = last[bad]
     last[:] = out
     return out
-
-
-def as_joint_vector(value: ArrayLike, n_joints: int, name: str) -> FloatArray:
-    """Validate a per-joint vector (J,), deg (finite); used outside the per-tick path."""
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.shape != (n_joints,):
-        raise EndoservoError(f"{name} has shape {arr.shape}; expected ({n_joints},)")
-    if not np.isfinite(arr).all():
-        raise EndoservoError(f"{name} contains NaN or infinity; valid: finite values")
-    return arr

@@ -29,7 +29,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -345,8 +344,3 @@ class ModelFeedForward(_OpenLoop):
         np.subtract(out, theta_d_deg, out=self._f)
         self._prev[:] = theta_d_deg
         return out
-
-
-def model_summary(model: BacklashModel) -> dict[str, list[float]]:
-    """The model's parameters as a JSON-ready dict."""
-    return {k: list(v) for k, v in dataclasses.asdict(model).items()}
