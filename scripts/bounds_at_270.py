@@ -11,7 +11,11 @@ involved, and prints the hysteresis size per joint for:
 * ``encoder-pid-1khz`` with its own tuned gains (the best this PID structure reaches);
 
 each on the profile as shipped and on the same profile with the joint damping set to
-~0. With ``--oracle`` it then runs :func:`~endoservo.experiments.bounds.preview_inversion`
+~0. It then sweeps the limit on |f| of the 1 kHz encoder PID (15°, 25°, 40°), printing
+for each the best θ2 over a small gain grid (about 40 s): 25° is better than 15°, but
+40° is worse again, so not even this exact 1 kHz feedback gets θ2 at 270° below about
+10.4°. With ``--oracle`` it then runs
+:func:`~endoservo.experiments.bounds.preview_inversion`
 (the exact plant, its full state and 100 ms of preview, holding f as the compensators
 do): with |f| <= 15° at each of the paper's bends, and with |f| <= 25° and 40° at 270°.
 That is roughly what a controller with perfect knowledge could reach under each limit
@@ -22,7 +26,7 @@ kept in ``paper``; with the pulled tendon passing e^(−μΦ) ≈ 8 % of its ten
 449° of wrap, that damping makes the joint a slow first-order lag, which no 30 Hz
 feedback on the error can undo.
 
-    .venv/bin/python scripts/bounds_at_270.py            # about 30 s
+    .venv/bin/python scripts/bounds_at_270.py            # about 1 min
     .venv/bin/python scripts/bounds_at_270.py --oracle   # about 6 min in all on 2 cores
 """
 
@@ -32,6 +36,7 @@ import dataclasses
 import sys
 from concurrent.futures import ProcessPoolExecutor
 
+from endoservo.control import PIDConfig
 from endoservo.experiments.bounds import preview_inversion
 from endoservo.experiments.closed_loop import (
     ClosedLoopConfig,
@@ -49,6 +54,10 @@ NO_DAMPING_NMMS_PER_RAD = 1e-6
 #: The oracle's runs: (bend, limit on |f|), deg.
 ORACLE_RUNS = ((0.0, 15.0), (90.0, 15.0), (180.0, 15.0), (270.0, 15.0), (270.0, 25.0),
                (270.0, 40.0))  # fmt: skip
+#: Limits on |f| (deg) and the gain grid of the wide-limit sweep of encoder-pid-1khz.
+SWEEP_LIMITS_DEG = (15.0, 25.0, 40.0)
+SWEEP_KP = (10.0, 20.0, 40.0)
+SWEEP_KI_PER_S = (40.0, 100.0)
 #: The oracle's preview, ticks (100 ms).
 ORACLE_HORIZON_TICKS = 100
 
@@ -85,6 +94,21 @@ def main() -> None:
             rows = closed_loop_metrics(res, sine_evaluation_mask(res.t_s, traj))
             cells.append(" / ".join(f"{r['hysteresis_size_deg']:5.2f}" for r in rows))
         print(f"{name:<18} {cells[0]:>15} {cells[1]:>18}")
+    print(f"\nencoder-pid-1khz at {BEND_DEG:g}°, paper profile: the best θ2 over Kp in "
+          f"{SWEEP_KP}, Ki in {SWEEP_KI_PER_S} /s, per limit on |f|")  # fmt: skip
+    for limit in SWEEP_LIMITS_DEG:
+        best: tuple[float, float, float, str] | None = None
+        for kp in SWEEP_KP:
+            for ki in SWEEP_KI_PER_S:
+                pid = PIDConfig(kp=(kp, kp), ki=(ki, ki), limit_deg=(limit, limit))
+                cfg = ClosedLoopConfig(compensator="encoder-pid-1khz", encoder_pid_1khz=pid)
+                res = run_closed_loop(TendonSheathPlant(plant_config, BEND_DEG), traj, cfg)
+                rows = closed_loop_metrics(res, sine_evaluation_mask(res.t_s, traj))
+                cell = " / ".join(f"{r['hysteresis_size_deg']:5.2f}" for r in rows)
+                if best is None or rows[-1]["hysteresis_size_deg"] < best[0]:
+                    best = (rows[-1]["hysteresis_size_deg"], kp, ki, cell)
+        assert best is not None
+        print(f"|f| <= {limit:4.0f}°   θ1 / θ2 {best[3]}   (Kp {best[1]:g}, Ki {best[2]:g} /s)")
     if "--oracle" in sys.argv[1:]:
         print(f"\npreview inversion of the exact plant ({ORACLE_HORIZON_TICKS} ms preview), "
               "paper profile, hysteresis size θ1 / θ2 (deg)")  # fmt: skip
