@@ -14,6 +14,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from endoservo.errors import EndoservoError
+
 
 def _umask() -> int:
     mask = os.umask(0)
@@ -39,8 +41,17 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], None]) ->
         The destination path.
     """
     dest = Path(path)
-    dest.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+    except FileExistsError:
+        raise EndoservoError(
+            f"cannot write {dest}: a part of {dest.parent} is a file, not a directory"
+        ) from None
+    except OSError as exc:
+        raise EndoservoError(
+            f"cannot write {dest}: {exc.strerror or exc}; valid: a path in a writable directory"
+        ) from None
     os.close(fd)
     tmp = Path(tmp_name)
     try:
@@ -51,6 +62,46 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], None]) ->
         tmp.unlink(missing_ok=True)
         raise
     return dest
+
+
+def ensure_output_dir(path: str | os.PathLike[str], option: str = "--out") -> Path:
+    """Create the output directory ``path`` if needed and check that it is writable.
+
+    Commands call this before any long computation, so that a bad ``--out`` fails at once
+    with a clear message instead of as a traceback after the work is done.
+
+    Parameters
+    ----------
+    path
+        The directory.
+    option
+        How the user gave it, for the message (``"--out"``).
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Raises
+    ------
+    EndoservoError
+        If it is an existing file, or cannot be created or written to.
+    """
+    out = Path(path)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except FileExistsError:
+        raise EndoservoError(
+            f"{option}={str(out)!r} is an existing file; valid: a directory"
+        ) from None
+    except OSError as exc:
+        raise EndoservoError(
+            f"{option}={str(out)!r} cannot be created or written to ({exc.strerror or exc}); "
+            "valid: a writable directory"
+        ) from None
+    return out
 
 
 def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:

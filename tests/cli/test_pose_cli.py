@@ -155,3 +155,71 @@ def test_run_quick_writes_the_documented_results_and_reuses_them(cache, tmp_path
     assert (out / "report.md").is_file() and (out / "fig8.png").is_file()
     again = invoke("run", "--preset", "quick", "--out", str(tmp_path / "again"))
     assert "identical run found in the cache" in again
+
+
+def master_csv(tmp_path, duration_s: float = 3.0):
+    """A short master trajectory (CSV) within the joint ranges, so a vision trial is fast."""
+    t = np.arange(0.0, duration_s, 0.01)
+    lines = ["t_s,theta1_deg,theta2_deg"] + [
+        f"{s:.3f},{20 + 15 * np.sin(2 * np.pi * s):.4f},{30 * np.sin(2 * np.pi * s):.4f}" for s in t
+    ]
+    path = tmp_path / "master.csv"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def user_background(tmp_path):
+    path = tmp_path / "bg.png"
+    cv2.imwrite(str(path), np.full((60, 80, 3), (40, 60, 150), np.uint8))
+    return path
+
+
+def test_experiment_writes_the_documented_json_and_files(cache, tmp_path):
+    out, js = tmp_path / "exp", tmp_path / "exp.json"
+    invoke("experiment", "--sheath-deg", "135", "--compensator", "vision-pid",
+           "--trajectory", str(master_csv(tmp_path)), "--preset", "quick",
+           "--background", str(user_background(tmp_path)), "--out", str(out),
+           "--json", str(js))  # fmt: skip
+    result = json.loads(js.read_text())
+    assert set(result) == {"sheath_deg", "compensator", "joints"}
+    assert (result["sheath_deg"], result["compensator"]) == (135.0, "vision-pid")
+    assert [j["joint"] for j in result["joints"]] == [1, 2]
+    for j in result["joints"]:
+        assert set(j) == {"joint", "hysteresis_size_deg", "rmse_deg", "estimation_rmse_deg"}
+        assert j["hysteresis_size_deg"] >= 0.0 and j["estimation_rmse_deg"] is not None
+    data = np.genfromtxt(out / "timeseries_vision-pid_135.csv", delimiter=",", names=True)
+    for col in ("theta1_c_deg", "theta2_c_deg", "motor1a_deg", "motor2b_deg"):
+        assert np.isfinite(data[col]).all()
+    assert np.isfinite(data["theta1_hat_deg"]).any()  # the estimates are recorded
+    assert (out / "loop_vision-pid_135.png").is_file()
+
+
+def test_experiment_without_vision_has_no_estimation_rmse(tmp_path):
+    js = tmp_path / "none.json"
+    invoke("experiment", "--sheath-deg", "0", "--compensator", "none", "--trajectory",
+           str(master_csv(tmp_path)), "--out", str(tmp_path), "--json", str(js))  # fmt: skip
+    assert all(j["estimation_rmse_deg"] is None for j in json.loads(js.read_text())["joints"])
+
+
+@pytest.mark.parametrize(
+    ("extra", "match"),
+    [
+        (["--background", "BAD"], "could not be read as an image"),
+        (["--out", "FILE/sub"], "--out=.* cannot be created or written to"),
+        (["--json", "FILE/x.json"], "the directory of --json=.* is an existing file"),
+    ],
+)
+def test_experiment_bad_input_fails_before_any_work(tmp_path, extra, match):
+    """A bad background or output path is reported at once, before the model is loaded
+    (here a model directory that does not exist, whose error would come first otherwise)."""
+    (tmp_path / "FILE").write_text("a file, not a directory")
+    (tmp_path / "BAD").write_bytes(b"not an image")
+    args = [a.replace("BAD", str(tmp_path / "BAD")).replace("FILE", str(tmp_path / "FILE"))
+            for a in extra]  # fmt: skip
+    with pytest.raises(EndoservoError, match=match):
+        runner.invoke(
+            app,
+            ["experiment", "--sheath-deg", "90", "--compensator", "vision-pid",
+             "--model", str(tmp_path / "no-model"), "--out", str(tmp_path / "o"), *args],
+            catch_exceptions=False,
+        )  # fmt: skip

@@ -8,6 +8,7 @@ from typing import Annotated
 import typer
 
 from endoservo.errors import check_choice
+from endoservo.io import ensure_output_dir
 from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile
 
 from ._common import console, maybe_write_json, rows_table
@@ -56,6 +57,7 @@ def experiment(
     from endoservo.experiments.trajectories import SineTrajectory
     from endoservo.plant.config import check_sheath_bend_deg
     from endoservo.plots.fig8 import plot_fig8
+    from endoservo.scene.backgrounds import load_background
 
     from .pose import load_estimator
     from .run import _write_csv
@@ -63,6 +65,10 @@ def experiment(
     check_choice("compensator", compensator, COMPENSATORS)
     check_sheath_bend_deg(sheath_deg, "sheath_deg")
     prof = load_profile(profile)
+    load_background(background)  # a bad name or file fails now, not after the model is built
+    ensure_output_dir(out)
+    if json_path is not None:
+        ensure_output_dir(json_path.parent, "the directory of --json")
     dt = prof.plant.dt_s
     sine = SineTrajectory()
     if trajectory == "sine":

@@ -11,6 +11,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from endoservo.errors import EndoservoError
 from endoservo.experiments.metrics import hysteresis_size_deg
 from endoservo.experiments.plant_sweep import run_open_loop, sweep
+from endoservo.io import ensure_output_dir
 from endoservo.plant.fit import evaluate_physics, fit_bouc_wen, fit_physics, tendon_params_summary
 from endoservo.plant.profiles import DEFAULT_PROFILE, Profile, load_profile, save_profile
 from endoservo.plant.recordings import Recording, load_recording
@@ -175,6 +176,7 @@ def loop_cmd(
     from endoservo.plots.loops import plot_open_loop
 
     prof = load_profile(profile)
+    ensure_output_dir(out)
     bends = bend_deg or PAPER_BENDS_DEG
     recs: list[Recording | None] = [None] * len(bends)
     if recording:

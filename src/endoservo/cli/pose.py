@@ -12,6 +12,7 @@ import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from endoservo.errors import EndoservoError
+from endoservo.io import ensure_output_dir
 from endoservo.scene import BUILTIN_BACKGROUNDS
 
 from ._common import console, maybe_write_json, rows_table
@@ -210,6 +211,7 @@ def evaluate_pose_cmd(
     json_path: JsonOpt = None,
 ) -> None:
     """RMSE of θ̂ on the training images, along a sine and along a teleoperation trajectory."""
+    ensure_output_dir(out)
     est, _ = load_estimator(model, preset)
     bgs = background or list(BUILTIN_BACKGROUNDS)
     rows, _, figures = run_pose_evaluation(est, preset, bgs, out)

@@ -24,7 +24,7 @@ import typer
 
 from endoservo import __version__
 from endoservo.errors import check_choice
-from endoservo.io import write_json_atomic, write_text_atomic
+from endoservo.io import ensure_output_dir, write_json_atomic, write_text_atomic
 from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile
 
 from ._common import console, rows_table
@@ -89,6 +89,7 @@ def run(
     from .pose import run_pose_evaluation
 
     check_choice("preset", preset, PRESETS)
+    ensure_output_dir(out)
     start = time.perf_counter()
     pose_preset = get_preset(preset)
     prof = load_profile(profile)

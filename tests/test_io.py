@@ -1,0 +1,45 @@
+"""Atomic writes and output directories: the file appears whole or not at all, and a bad
+path is a clear error naming it."""
+
+import pytest
+
+from endoservo.errors import EndoservoError
+from endoservo.io import atomic_write, ensure_output_dir, write_bytes_atomic, write_text_atomic
+
+
+def test_atomic_write_creates_parents_and_leaves_no_temporary(tmp_path):
+    dest = tmp_path / "a" / "b" / "x.txt"
+    write_text_atomic(dest, "hello")
+    assert dest.read_text() == "hello"
+    assert [p.name for p in dest.parent.iterdir()] == ["x.txt"]
+
+
+def test_a_failed_write_keeps_the_old_file(tmp_path):
+    dest = tmp_path / "x.bin"
+    write_bytes_atomic(dest, b"old")
+
+    def fail(_path):
+        raise RuntimeError("killed mid-write")
+
+    with pytest.raises(RuntimeError):
+        atomic_write(dest, fail)
+    assert dest.read_bytes() == b"old"
+    assert [p.name for p in tmp_path.iterdir()] == ["x.bin"]
+
+
+def test_a_path_under_a_file_is_a_clear_error(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    with pytest.raises(EndoservoError, match=r"cannot write .*is a file, not a directory"):
+        write_text_atomic(blocker / "x.json", "{}")
+
+
+def test_ensure_output_dir(tmp_path):
+    assert ensure_output_dir(tmp_path / "new" / "dir").is_dir()
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(EndoservoError, match=r"--out='.*file' is an existing file"):
+        ensure_output_dir(blocker)
+    with pytest.raises(EndoservoError, match=r"--json=.* cannot be created or written to"):
+        ensure_output_dir(blocker / "sub", "--json")
+    assert [p.name for p in ensure_output_dir(tmp_path / "new" / "dir").iterdir()] == []
