@@ -9,9 +9,20 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
-from endoservo.io import write_json_atomic
+from endoservo.io import ensure_output_dir, write_json_atomic
 
 console = Console()
+
+
+def check_json_path(path: Path | None) -> Path | None:
+    """Typer callback of every ``--json FILE`` option: its directory must be writable.
+
+    It runs while the command line is parsed, so that a bad path fails before the work
+    whose result it would hold, not after it.
+    """
+    if path is not None:
+        ensure_output_dir(path.parent, "the directory of --json")
+    return path
 
 
 def maybe_write_json(path: Path | None, obj: Any) -> None:

@@ -9,11 +9,14 @@ import typer
 from rich.table import Table
 
 from . import pose
-from ._common import console, maybe_write_json
+from ._common import check_json_path, console, maybe_write_json
 
 app = typer.Typer(help="Benchmarks: they print medians and ratios measured in one process.")
 
-JsonOpt = Annotated[Path | None, typer.Option("--json", help="Also write the figures as JSON.")]
+JsonOpt = Annotated[
+    Path | None,
+    typer.Option("--json", help="Also write the figures as JSON.", callback=check_json_path),
+]
 
 
 def _print(title: str, figures: dict[str, float]) -> None:

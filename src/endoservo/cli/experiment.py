@@ -11,7 +11,7 @@ from endoservo.errors import check_choice
 from endoservo.io import ensure_output_dir
 from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile
 
-from ._common import console, maybe_write_json, rows_table
+from ._common import check_json_path, console, maybe_write_json, rows_table
 
 #: Seconds discarded at the start of a teleoperation or CSV trajectory (one reference period).
 DISCARD_S = 5.0
@@ -39,7 +39,10 @@ def experiment(
         str, typer.Option(help="Preset whose model is used without --model.")
     ] = "default",
     out: Annotated[Path, typer.Option(help="Output directory.")] = Path("runs/experiment"),
-    json_path: Annotated[Path | None, typer.Option("--json", help="Also write JSON here.")] = None,
+    json_path: Annotated[
+        Path | None,
+        typer.Option("--json", help="Also write JSON here.", callback=check_json_path),
+    ] = None,
 ) -> None:
     """Run one closed-loop trial and report hysteresis size, RMSE and estimation quality."""
     import dataclasses
@@ -67,8 +70,6 @@ def experiment(
     prof = load_profile(profile)
     load_background(background)  # a bad name or file fails now, not after the model is built
     ensure_output_dir(out)
-    if json_path is not None:
-        ensure_output_dir(json_path.parent, "the directory of --json")
     dt = prof.plant.dt_s
     sine = SineTrajectory()
     if trajectory == "sine":

@@ -16,7 +16,7 @@ from endoservo.plant.fit import evaluate_physics, fit_bouc_wen, fit_physics, ten
 from endoservo.plant.profiles import DEFAULT_PROFILE, Profile, load_profile, save_profile
 from endoservo.plant.recordings import Recording, load_recording
 
-from ._common import console, maybe_write_json, rows_table
+from ._common import check_json_path, console, maybe_write_json, rows_table
 
 app = typer.Typer(help="The tendon-sheath plant: sweeps, fitting to recordings, loop plots.")
 
@@ -31,7 +31,8 @@ ProfileOpt = Annotated[
     typer.Option("--profile", help="Built-in profile (paper, recorded) or a profile JSON path."),
 ]
 JsonOpt = Annotated[
-    Path | None, typer.Option("--json", help="Also write the rows to this JSON file.")
+    Path | None,
+    typer.Option("--json", help="Also write the rows to this JSON file.", callback=check_json_path),
 ]
 BendsOpt = Annotated[
     list[float] | None, typer.Option("--bend-deg", help="Sheath bend(s), deg; repeat the option.")

@@ -15,7 +15,7 @@ from endoservo.errors import EndoservoError
 from endoservo.io import ensure_output_dir
 from endoservo.scene import BUILTIN_BACKGROUNDS
 
-from ._common import console, maybe_write_json, rows_table
+from ._common import check_json_path, console, maybe_write_json, rows_table
 
 dataset_app = typer.Typer(help="The X^b / X^r database of paper Table I.")
 evaluate_app = typer.Typer(help="Evaluate the segmentation (IoU) and the pose estimator (Fig. 7).")
@@ -25,7 +25,8 @@ ModelOpt = Annotated[
     Path | None, typer.Option("--model", help="Estimator directory (default: the preset's).")
 ]
 JsonOpt = Annotated[
-    Path | None, typer.Option("--json", help="Also write the rows to this JSON file.")
+    Path | None,
+    typer.Option("--json", help="Also write the rows to this JSON file.", callback=check_json_path),
 ]
 BackgroundOpt = Annotated[
     list[str] | None,
