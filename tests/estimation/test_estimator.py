@@ -14,6 +14,7 @@ from endoservo.dataset import Database, DatabaseConfig, build_database
 from endoservo.embedding import SiameseConfig, TrainConfig
 from endoservo.errors import EndoservoError
 from endoservo.estimation import FourNetworkEstimator, PoseEstimate, train_estimator
+from endoservo.estimation.estimator import _GridLine, parabola_vertex_deg
 from endoservo.scene import EndoscopeRenderer
 
 torch.set_num_threads(1)
@@ -40,6 +41,22 @@ def trained(
     return db, est, root
 
 
+def with_subgrid(est: FourNetworkEstimator, subgrid: bool) -> FourNetworkEstimator:
+    """The same nets and features, with the sub-grid refinement on or off."""
+    return FourNetworkEstimator(
+        est.theta1_net,
+        est.theta2_nets,
+        None,
+        None,
+        theta1_splits=est.theta1_splits,
+        margin=est.margin,
+        segmentation=est.segmentation,
+        index=est.index_backend,
+        subgrid=subgrid,
+        _features=est.features,
+    )
+
+
 @pytest.fixture(scope="module")
 def frame() -> np.ndarray:
     return EndoscopeRenderer(DB_CFG.scene, background="colon", seed=3).render(25.0, 10.0).image
@@ -51,7 +68,7 @@ def test_estimate_on_grid(
     _, est, root = trained
     for name in ("theta1", "theta2_1", "theta2_2", "theta2_3"):
         assert any((root / "train" / name).iterdir()), f"no checkpoint for {name}"
-    out = est.estimate(frame)
+    out = with_subgrid(est, False).estimate(frame)
     assert isinstance(out, PoseEstimate)
     assert out.theta1_deg in DB_CFG.theta1_grid.tolist()
     assert out.theta2_deg in DB_CFG.theta2_grid.tolist()
@@ -62,6 +79,61 @@ def test_estimate_on_grid(
     assert lo <= out.theta1_deg <= hi
     # an empty frame (no instrument) has confidence 0
     assert est.estimate(np.zeros((480, 640, 3), np.uint8)).confidence == 0.0
+
+
+def test_subgrid_refines_each_angle_within_half_a_step(
+    trained: tuple[Database, FourNetworkEstimator, Path],
+) -> None:
+    _, est, _ = trained
+    assert est.subgrid  # the default
+    grid = with_subgrid(est, False)
+    renderer = EndoscopeRenderer(DB_CFG.scene, background="colon", seed=5)
+    moved = 0
+    for theta in [(3.0, -27.0), (17.0, 12.0), (33.0, 41.0), (44.0, -6.0)]:
+        image = renderer.render(*theta).image
+        a, b = grid.estimate(image), est.estimate(image)
+        assert abs(b.theta1_deg - a.theta1_deg) <= DB_CFG.step_deg / 2 + 1e-9
+        assert abs(b.theta2_deg - a.theta2_deg) <= DB_CFG.step_deg / 2 + 1e-9
+        assert b.confidence == a.confidence  # the retrieval is the same
+        moved += (b.theta1_deg, b.theta2_deg) != (a.theta1_deg, a.theta2_deg)
+    assert moved > 0
+    with pytest.raises(EndoservoError, match="subgrid"):
+        with_subgrid(est, "yes")  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    "angles", [(0.0, 2.0, 4.0), (-2.0, 0.0, 2.0), (0.0, 1.0, 3.0), (10.0, 12.5, 13.0)]
+)
+@pytest.mark.parametrize("offset", [-0.4, 0.0, 0.3])
+def test_parabola_vertex_is_exact_on_a_quadratic(angles: tuple[float, ...], offset: float) -> None:
+    """d(θ) = a(θ − θ*)² + c through any three grid angles gives θ* back exactly, as long as
+    θ* is nearer the middle one than the half-steps."""
+    x = np.array(angles)
+    lo, hi = 0.5 * (x[0] + x[1]), 0.5 * (x[1] + x[2])
+    true = x[1] + offset * (hi - x[1] if offset > 0 else x[1] - lo)
+    assert parabola_vertex_deg(x, 2.5 * (x - true) ** 2 + 0.7) == pytest.approx(true, abs=1e-12)
+
+
+def test_parabola_vertex_degenerate_cases() -> None:
+    x = np.array([0.0, 2.0, 4.0])
+    assert parabola_vertex_deg(x, np.array([1.0, 1.0, 1.0])) == 2.0  # flat
+    assert parabola_vertex_deg(x, np.array([1.0, 0.0, -1.0])) == 2.0  # collinear
+    assert parabola_vertex_deg(x, np.array([0.0, 1.0, 0.0])) == 2.0  # opens downwards
+    assert parabola_vertex_deg(x, np.array([np.nan, 0.0, 1.0])) == 2.0
+    # the middle is not the nearest (an approximate search): clipped to the half-step
+    assert parabola_vertex_deg(x, (x - 3.6) ** 2) == 3.0
+
+
+def test_grid_line_recovers_the_angle_of_a_linear_embedding() -> None:
+    """Features linear in the angle make the squared distance exactly quadratic."""
+    angles = np.array([6.0, -4.0, 0.0, 4.0, 2.0, -2.0])  # unsorted on purpose
+    u = np.array([0.6, -0.8, 0.0])
+    line = _GridLine.of(angles, angles[:, None] * u + 1.0)
+    for true in (-2.7, 0.4, 3.1):
+        nearest = float(angles[np.argmin(np.abs(angles - true))])
+        assert line.refine(true * u + 1.0, nearest) == pytest.approx(true, abs=1e-12)
+    assert line.refine(6.4 * u + 1.0, 6.0) == 6.0  # the end of the line: kept
+    assert line.refine(0.4 * u + 1.0, 1.0) == 1.0  # not a grid angle of this line: kept
 
 
 def test_feature_indexes(trained: tuple[Database, FourNetworkEstimator, Path]) -> None:
@@ -103,6 +175,12 @@ def test_save_load_roundtrip(
     a, b = est.estimate(frame), back.estimate(frame)
     assert (a.theta1_deg, a.theta2_deg) == (b.theta1_deg, b.theta2_deg)
     assert a.confidence == pytest.approx(b.confidence, rel=1e-6)
+    assert meta["subgrid"] is True and back.subgrid
+    with_subgrid(est, False).save(tmp_path / "grid")
+    assert not FourNetworkEstimator.load(tmp_path / "grid").subgrid
+    del meta["subgrid"]  # a model saved before the refinement existed loads with it on
+    (tmp_path / "est" / "estimator.json").write_text(json.dumps(meta))
+    assert FourNetworkEstimator.load(tmp_path / "est").subgrid
 
 
 def test_load_missing_or_corrupt(
