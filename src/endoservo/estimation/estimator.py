@@ -17,8 +17,8 @@ in the angle, and its vertex is the estimate (:func:`parabola_vertex_deg`). The 
 render has the smallest distance, so the parabola opens upwards and its vertex lies
 within half a step of the grid point; it is clipped there. At the end of a line (no
 neighbour on one side) the grid angle is kept. The retrieval and the confidence are
-unchanged. On the default preset this lowers the closed-loop-style RMSE along the
-evaluation sine on the colon background from 0.87/1.10° to 0.68/0.97° (θ1/θ2).
+unchanged. On the default preset this lowers the RMSE along the evaluation sine on the
+colon background from 0.87/1.10° to 0.68/0.97° (θ1/θ2).
 
 Confidence
 ----------
