@@ -56,6 +56,30 @@ def test_estimate_json_rows(cache, tmp_path):
     assert 0.0 <= row["confidence"] <= 1.0 and row["ms"] > 0
 
 
+def test_estimate_no_subgrid_returns_grid_angles(cache, tmp_path):
+    """--no-subgrid gives the nearest render's grid angles; the default refines them by at
+    most half a step (the quick grid's step is 10°)."""
+    from endoservo.experiments.presets import get_preset
+
+    db = get_preset("quick").database
+    grids = {"theta1_deg": db.theta1_grid.tolist(), "theta2_deg": db.theta2_grid.tolist()}
+    imgs = [frame_file(tmp_path, f"f{i}.png", theta) for i, theta in
+            enumerate([(13.0, -23.0), (27.0, 8.0), (41.0, 34.0)])]  # fmt: skip
+    rows = {}
+    for flag in ("--subgrid", "--no-subgrid"):
+        out = tmp_path / f"{flag}.json"
+        invoke("estimate", "--preset", "quick", flag, *map(str, imgs), "--json", str(out))
+        rows[flag] = json.loads(out.read_text())
+    moved = 0
+    for fine, grid in zip(rows["--subgrid"], rows["--no-subgrid"], strict=True):
+        for key in ("theta1_deg", "theta2_deg"):
+            assert grid[key] in grids[key]
+            assert abs(fine[key] - grid[key]) <= db.step_deg / 2
+            moved += fine[key] != grid[key]
+        assert fine["confidence"] == grid["confidence"]
+    assert moved > 0
+
+
 def test_evaluate_pose_rows_and_figures(cache, tmp_path):
     out = tmp_path / "json.json"
     invoke(

@@ -12,6 +12,7 @@ from endoservo.io import ensure_output_dir
 from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile
 
 from ._common import check_json_path, console, maybe_write_json, rows_table
+from .pose import SubgridOpt, load_estimator
 
 #: Seconds discarded at the start of a teleoperation or CSV trajectory (one reference period).
 DISCARD_S = 5.0
@@ -39,6 +40,7 @@ def experiment(
         str, typer.Option(help="Preset whose model is used without --model.")
     ] = "default",
     out: Annotated[Path, typer.Option(help="Output directory.")] = Path("runs/experiment"),
+    subgrid: SubgridOpt = True,
     json_path: Annotated[
         Path | None,
         typer.Option("--json", help="Also write JSON here.", callback=check_json_path),
@@ -62,7 +64,6 @@ def experiment(
     from endoservo.plots.fig8 import plot_fig8
     from endoservo.scene.backgrounds import load_background
 
-    from .pose import load_estimator
     from .run import _write_csv
 
     check_choice("compensator", compensator, COMPENSATORS)
@@ -80,7 +81,7 @@ def experiment(
         traj = load_master_csv(Path(trajectory), dt)
     estimator = None
     if compensator in VISION_COMPENSATORS:
-        estimator, _ = load_estimator(model, preset)
+        estimator, _ = load_estimator(model, preset, subgrid)
     cfg = dataclasses.replace(
         ClosedLoopConfig(), compensator=compensator, seed=seed, observe_vision=False
     )

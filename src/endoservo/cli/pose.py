@@ -24,6 +24,14 @@ PresetOpt = Annotated[str, typer.Option("--preset", help="quick, default or pape
 ModelOpt = Annotated[
     Path | None, typer.Option("--model", help="Estimator directory (default: the preset's).")
 ]
+SubgridOpt = Annotated[
+    bool,
+    typer.Option(
+        "--subgrid/--no-subgrid",
+        help="Refine each angle between grid angles (the default); --no-subgrid: the "
+        "nearest render's grid angles, as the paper.",
+    ),
+]
 JsonOpt = Annotated[
     Path | None,
     typer.Option("--json", help="Also write the rows to this JSON file.", callback=check_json_path),
@@ -34,17 +42,20 @@ BackgroundOpt = Annotated[
 ]
 
 
-def load_estimator(model: Path | None, preset: str):
-    """The estimator in ``model``, or the preset's (trained first if not cached)."""
+def load_estimator(model: Path | None, preset: str, subgrid: bool = True):
+    """The estimator in ``model``, or the preset's (trained first if not cached), with its
+    sub-grid refinement on or off."""
     from endoservo.estimation import FourNetworkEstimator
     from endoservo.experiments.presets import ensure_model, get_preset
 
     if model is not None:
         est = FourNetworkEstimator.load(model)
         console.print(f"model: {model}")
-        return est, model
-    est, directory, built = ensure_model(get_preset(preset))
-    console.print(f"model: {directory}" + (" (trained now)" if built else " (cached)"))
+        directory = model
+    else:
+        est, directory, built = ensure_model(get_preset(preset))
+        console.print(f"model: {directory}" + (" (trained now)" if built else " (cached)"))
+    est.subgrid = subgrid
     return est, directory
 
 
@@ -98,11 +109,12 @@ def estimate(
     images: Annotated[list[Path], typer.Argument(help="Endoscope frames (colour images).")],
     model: ModelOpt = None,
     preset: PresetOpt = "default",
+    subgrid: SubgridOpt = True,
     json_path: JsonOpt = None,
 ) -> None:
     """Estimate θ1, θ2 from each image: prints the angles, the confidence and the time."""
     frames = [read_image(p) for p in images]
-    est, _ = load_estimator(model, preset)
+    est, _ = load_estimator(model, preset, subgrid)
     rows = []
     for path, frame in zip(images, frames, strict=True):
         e = est.estimate(frame)
@@ -209,11 +221,12 @@ def evaluate_pose_cmd(
     out: Annotated[Path, typer.Option("--out", help="Directory for the figures.")] = Path(
         "runs/pose"
     ),
+    subgrid: SubgridOpt = True,
     json_path: JsonOpt = None,
 ) -> None:
     """RMSE of θ̂ on the training images, along a sine and along a teleoperation trajectory."""
     ensure_output_dir(out)
-    est, _ = load_estimator(model, preset)
+    est, _ = load_estimator(model, preset, subgrid)
     bgs = background or list(BUILTIN_BACKGROUNDS)
     rows, _, figures = run_pose_evaluation(est, preset, bgs, out)
     console.print(
