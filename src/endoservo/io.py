@@ -1,8 +1,11 @@
-"""Atomic file writes.
+"""Atomic file writes, output directories and format-checked JSON reads.
 
 A write goes to a temporary file in the target directory and is then renamed over the
 target, so that a killed process never leaves a half-written file that a later run
-would trust.
+would trust. A path that cannot be written (under a file, on a read-only or missing
+mount) is a user mistake: it raises :class:`~endoservo.errors.EndoservoError` naming the
+path, and :func:`ensure_output_dir` lets a command check its output directory before it
+starts any long computation.
 """
 
 from __future__ import annotations
