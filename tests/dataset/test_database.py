@@ -115,6 +115,13 @@ def test_paper_datasets_ranges_and_balance(built: tuple[Path, dbmod.Database]) -
     np.testing.assert_array_equal(same, d1.labels == 1)
     np.testing.assert_array_equal(d1.x1, db.xb[d1.xb_index])
     np.testing.assert_array_equal(d1.x2, db.xr[d1.xr_index])
+    # the sets hold indices, not copies: what a set owns (besides views of the database)
+    # is smaller than one side of its masks would be
+    for d in sets.values():
+        arrays = [v for v in vars(d).values() if isinstance(v, np.ndarray)]
+        owned = [a for a in arrays if not np.shares_memory(a, db.xb)]
+        owned = [a for a in owned if not np.shares_memory(a, db.xr)]
+        assert sum(a.nbytes for a in owned) < d.labels.size * db.xb[0].nbytes
     for k, (lo, hi) in enumerate(((-5, 10), (11, 30), (31, 50)), start=1):
         d = sets[f"theta2_{k}"]
         assert d.labels.mean() == 0.5

@@ -436,6 +436,12 @@ def build_database(config: DatabaseConfig, root: str | Path, progress: bool = Tr
 class PairSet:
     """A balanced pair dataset: x1 from X^b, x2 from X^r.
 
+    It holds row indices into the database, not copies of the masks: the masks of the
+    pairs (:attr:`x1`, :attr:`x2`) are gathered when asked for, so that the four sets of
+    Table I do not all sit in memory at once. On the ``paper`` preset the θ1 set's masks
+    take about 0.7 GB, and the three θ2 sets' as much again; training gathers one set at
+    a time.
+
     Attributes
     ----------
     xb_index
@@ -444,10 +450,6 @@ class PairSet:
         (P,) int64 rows of ``Database.xr``.
     labels
         (P,) uint8, 1 for a true pair (equal labels), 0 for a false one; half are 1.
-    x1
-        (P, S, S) bool, ``db.xb[xb_index]``.
-    x2
-        (P, S, S) bool, ``db.xr[xr_index]``.
     x1_labels, x2_labels
         (P, 2) float64 grid labels of the two sides, deg.
     """
@@ -455,10 +457,20 @@ class PairSet:
     xb_index: np.ndarray
     xr_index: np.ndarray
     labels: np.ndarray
-    x1: np.ndarray
-    x2: np.ndarray
     x1_labels: np.ndarray
     x2_labels: np.ndarray
+    _xb: np.ndarray = field(repr=False)
+    _xr: np.ndarray = field(repr=False)
+
+    @property
+    def x1(self) -> np.ndarray:
+        """(P, S, S) bool, ``db.xb[xb_index]``: a new array on every access."""
+        return self._xb[self.xb_index]
+
+    @property
+    def x2(self) -> np.ndarray:
+        """(P, S, S) bool, ``db.xr[xr_index]``: a new array on every access."""
+        return self._xr[self.xr_index]
 
 
 def check_splits(splits: object) -> tuple[tuple[float, float], ...]:
@@ -506,13 +518,7 @@ def _pairs(
     labels = np.concatenate([np.ones(n, np.uint8), np.zeros(n, np.uint8)])
     grid_b = db.xb_grid_labels
     return PairSet(
-        xb_index,
-        xr_index,
-        labels,
-        db.xb[xb_index],
-        db.xr[xr_index],
-        grid_b[xb_index],
-        db.xr_labels[xr_index],
+        xb_index, xr_index, labels, grid_b[xb_index], db.xr_labels[xr_index], db.xb, db.xr
     )
 
 
