@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 from endoservo.control.compensator import HARD_LIMIT_DEG
 from endoservo.errors import EndoservoError, check_int, check_positive, check_range
 from endoservo.experiments.closed_loop import check_trajectory
-from endoservo.experiments.metrics import hysteresis_size_deg, rmse_deg
+from endoservo.experiments.metrics import check_evaluated_mask, hysteresis_size_deg, rmse_deg
 from endoservo.plant.tsm import TendonSheathPlant
 
 FloatArray = NDArray[np.float64]
@@ -69,11 +69,7 @@ class InversionResult:
     def metrics(self, evaluated_mask: NDArray[np.bool_]) -> list[dict[str, Any]]:
         """Per joint: ``joint`` (1-based), ``hysteresis_size_deg``, ``rmse_deg`` and
         ``max_abs_lead_deg`` (max |θ_cmd − θ_d|) over the masked ticks."""
-        m = np.asarray(evaluated_mask, dtype=bool)
-        if m.shape != self.t_s.shape or not m.any():
-            raise EndoservoError(
-                f"evaluated_mask has shape {m.shape}; expected {self.t_s.shape} selecting >= 1 tick"
-            )
+        m = check_evaluated_mask(evaluated_mask, self.t_s)
         rows = []
         for j in range(self.theta_deg.shape[1]):
             d, a = self.theta_d_deg[:, j], self.theta_deg[:, j]

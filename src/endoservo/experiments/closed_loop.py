@@ -48,7 +48,12 @@ from endoservo.control import (
     make_schedule,
 )
 from endoservo.errors import EndoservoError, check_choice, check_int, check_range
-from endoservo.experiments.metrics import hysteresis_size_deg, loop_width_deg, rmse_deg
+from endoservo.experiments.metrics import (
+    check_evaluated_mask,
+    hysteresis_size_deg,
+    loop_width_deg,
+    rmse_deg,
+)
 from endoservo.experiments.sensors import (
     Camera,
     EncoderSensor,
@@ -521,11 +526,7 @@ def closed_loop_metrics(
     (estimate wall time; None without vision), ``max_abs_correction_deg``, ``frames``,
     ``frames_lost``, ``updates_rejected``.
     """
-    m = np.asarray(evaluated_mask, dtype=bool)
-    if m.shape != result.t_s.shape or not m.any():
-        raise EndoservoError(
-            f"evaluated_mask has shape {m.shape}; expected {result.t_s.shape} selecting >= 1 tick"
-        )
+    m = check_evaluated_mask(evaluated_mask, result.t_s)
     ticks = result.capture_ticks
     in_eval = m[ticks] if ticks.size else np.zeros(0, bool)
     rows: list[dict[str, Any]] = []

@@ -32,6 +32,20 @@ def _checked(theta_d_deg: FloatArray, theta_deg: FloatArray, mask: BoolArray | N
     return d, a, m
 
 
+def check_evaluated_mask(evaluated_mask: object, t_s: FloatArray) -> BoolArray:
+    """The mask of a trial's evaluated ticks as a bool array, checked against its times.
+
+    Raises :class:`EndoservoError` unless it has the shape of ``t_s`` (T,) and selects at
+    least one tick.
+    """
+    m = np.asarray(evaluated_mask, dtype=bool)
+    if m.shape != np.shape(t_s) or not m.any():
+        raise EndoservoError(
+            f"evaluated_mask has shape {m.shape}; expected {np.shape(t_s)} selecting >= 1 tick"
+        )
+    return m
+
+
 def hysteresis_size_deg(
     theta_d_deg: FloatArray, theta_deg: FloatArray, mask: BoolArray | None = None
 ) -> float:
