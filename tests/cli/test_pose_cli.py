@@ -158,6 +158,7 @@ def test_missing_or_corrupt_model_dir(cache, tmp_path):
 
 def test_run_quick_writes_the_documented_results_and_reuses_them(cache, tmp_path):
     from endoservo.cli.run import source_hash
+    from endoservo.experiments.closed_loop import ClosedLoopConfig, load_loop_config
 
     out = tmp_path / "run"
     invoke("run", "--preset", "quick", "--out", str(out))
@@ -176,6 +177,8 @@ def test_run_quick_writes_the_documented_results_and_reuses_them(cache, tmp_path
         data = np.genfromtxt(path, delimiter=",", names=True)
         assert np.isfinite(data["theta1_c_deg"]).all() and np.isfinite(data["theta2_c_deg"]).all()
     assert json.loads((out / "config.json").read_text())["source"] == source_hash()
+    # the saved config is a loop config: feeding it back gives the loop that ran
+    assert load_loop_config(out / "config.json") == ClosedLoopConfig()
     assert (out / "report.md").is_file() and (out / "fig8.png").is_file()
     again = invoke("run", "--preset", "quick", "--out", str(tmp_path / "again"))
     assert "identical run found in the cache" in again
@@ -225,9 +228,29 @@ def test_experiment_without_vision_has_no_estimation_rmse(tmp_path):
     assert all(j["estimation_rmse_deg"] is None for j in json.loads(js.read_text())["joints"])
 
 
+def test_experiment_loop_config_sets_the_gains_and_limits(tmp_path):
+    """With its correction limited to 0° the encoder PID commands θ_d, exactly as `none`
+    does; with the default limit (no file) it does not."""
+    master = str(master_csv(tmp_path))
+    zero = tmp_path / "zero.json"
+    zero.write_text(json.dumps({"pid": {"limit_deg": [0, 0]}}))
+
+    def joints(compensator, *extra):
+        js = tmp_path / f"{compensator}{len(extra)}.json"
+        invoke("experiment", "--sheath-deg", "90", "--compensator", compensator, "--trajectory",
+               master, "--out", str(tmp_path), "--json", str(js), *extra)  # fmt: skip
+        return json.loads(js.read_text())["joints"]
+
+    none = joints("none")
+    assert joints("encoder-pid-30hz", "--loop-config", str(zero)) == none
+    assert joints("encoder-pid-30hz") != none
+
+
 @pytest.mark.parametrize(
     ("extra", "match"),
     [
+        (["--loop-config", "FILE"], "is corrupted: the loop config is not valid JSON"),
+        (["--loop-config", "LOOP3"], "pid is set for 3 joint.* but the plant has 2"),
         (["--background", "BAD"], "could not be read as an image"),
         (["--out", "FILE/sub"], "--out=.* cannot be created or written to"),
         (["--json", "FILE/x.json"], "the directory of --json=.* is an existing file"),
@@ -238,8 +261,10 @@ def test_experiment_bad_input_fails_before_any_work(tmp_path, extra, match):
     (here a model directory that does not exist, whose error would come first otherwise)."""
     (tmp_path / "FILE").write_text("a file, not a directory")
     (tmp_path / "BAD").write_bytes(b"not an image")
+    three = {k: [1.0] * 3 for k in ("kp", "ki", "kd", "limit_deg")}
+    (tmp_path / "LOOP3").write_text(json.dumps({"pid": three}))
     args = [a.replace("BAD", str(tmp_path / "BAD")).replace("FILE", str(tmp_path / "FILE"))
-            for a in extra]  # fmt: skip
+            .replace("LOOP3", str(tmp_path / "LOOP3")) for a in extra]  # fmt: skip
     with pytest.raises(EndoservoError, match=match):
         runner.invoke(
             app,

@@ -1,17 +1,59 @@
-"""Helpers shared by the CLI commands: JSON output and tables."""
+"""Helpers shared by the CLI commands: JSON output, tables and the loop-config option."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Annotated, Any
 
+import typer
 from rich.console import Console
 from rich.table import Table
 
+from endoservo.errors import EndoservoError
 from endoservo.io import ensure_output_dir, write_json_atomic
 
+if TYPE_CHECKING:
+    from endoservo.experiments.closed_loop import ClosedLoopConfig
+
 console = Console()
+
+LoopConfigOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--loop-config",
+        help="JSON of closed-loop settings over the defaults (gains, limits, rates, "
+        'latency), e.g. {"pid": {"limit_deg": [15, 25]}}; a run\'s config.json works too.',
+    ),
+]
+
+
+def loop_config(path: Path | None, n_joints: int) -> ClosedLoopConfig:
+    """The closed-loop settings of ``--loop-config`` (the defaults without one), checked
+    against the plant's ``n_joints``.
+
+    The command, not the file, chooses the compensator, the seed and ``observe_vision``:
+    they are reset to their defaults here, so a file copied from a run's ``config.json``
+    does not change what the command runs (nor the run's cache key).
+    """
+    import dataclasses
+
+    from endoservo.experiments.closed_loop import ClosedLoopConfig, load_loop_config
+
+    default = ClosedLoopConfig()
+    if path is None:
+        return default
+    config = dataclasses.replace(
+        load_loop_config(path),
+        compensator=default.compensator,
+        seed=default.seed,
+        observe_vision=default.observe_vision,
+    )
+    try:
+        config.check_joints(n_joints)
+    except EndoservoError as exc:
+        raise EndoservoError(f"--loop-config={path}: {exc}") from None
+    return config
 
 
 def check_json_path(path: Path | None) -> Path | None:

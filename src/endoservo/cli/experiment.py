@@ -11,7 +11,14 @@ from endoservo.errors import check_choice
 from endoservo.io import ensure_output_dir
 from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile
 
-from ._common import check_json_path, console, maybe_write_json, rows_table
+from ._common import (
+    LoopConfigOpt,
+    check_json_path,
+    console,
+    loop_config,
+    maybe_write_json,
+    rows_table,
+)
 from .pose import SubgridOpt, load_estimator
 
 #: Seconds discarded at the start of a teleoperation or CSV trajectory (one reference period).
@@ -41,6 +48,7 @@ def experiment(
     ] = "default",
     out: Annotated[Path, typer.Option(help="Output directory.")] = Path("runs/experiment"),
     subgrid: SubgridOpt = True,
+    loop_config_path: LoopConfigOpt = None,
     json_path: Annotated[
         Path | None,
         typer.Option("--json", help="Also write JSON here.", callback=check_json_path),
@@ -52,7 +60,6 @@ def experiment(
     from endoservo.experiments.closed_loop import (
         COMPENSATORS,
         VISION_COMPENSATORS,
-        ClosedLoopConfig,
         closed_loop_metrics,
         evaluation_mask,
         sine_evaluation_mask,
@@ -69,6 +76,7 @@ def experiment(
     check_choice("compensator", compensator, COMPENSATORS)
     check_sheath_bend_deg(sheath_deg, "sheath_deg")
     prof = load_profile(profile)
+    base = loop_config(loop_config_path, prof.plant.n_joints)
     load_background(background)  # a bad name or file fails now, not after the model is built
     ensure_output_dir(out)
     dt = prof.plant.dt_s
@@ -82,9 +90,7 @@ def experiment(
     estimator = None
     if compensator in VISION_COMPENSATORS:
         estimator, _ = load_estimator(model, preset, subgrid)
-    cfg = dataclasses.replace(
-        ClosedLoopConfig(), compensator=compensator, seed=seed, observe_vision=False
-    )
+    cfg = dataclasses.replace(base, compensator=compensator, seed=seed, observe_vision=False)
     res = run_trial(
         prof.plant, sheath_deg, cfg, traj, estimator=estimator, background=background, trial=seed
     )

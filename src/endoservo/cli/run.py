@@ -27,7 +27,7 @@ from endoservo.errors import check_choice
 from endoservo.io import ensure_output_dir, write_json_atomic, write_text_atomic
 from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile
 
-from ._common import console, rows_table
+from ._common import LoopConfigOpt, console, loop_config, rows_table
 
 PRESETS = ("quick", "default", "paper")
 #: Per preset: sheath bends, trials per vision cell, reference-sine periods, backgrounds.
@@ -72,11 +72,11 @@ def run(
     profile: Annotated[
         str, typer.Option(help="Plant profile name or JSON path.")
     ] = DEFAULT_PROFILE,
+    loop_config_path: LoopConfigOpt = None,
 ) -> None:
     """Run the main job: pose model, Fig. 7, Table II and Fig. 8, into OUT."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-    from endoservo.experiments.closed_loop import ClosedLoopConfig
     from endoservo.experiments.pose_eval import evaluate_segmentation
     from endoservo.experiments.presets import cache_root, ensure_model, get_preset, preset_summary
     from endoservo.experiments.table2 import rmse_reduction, run_table2
@@ -93,8 +93,8 @@ def run(
     start = time.perf_counter()
     pose_preset = get_preset(preset)
     prof = load_profile(profile)
+    base = loop_config(loop_config_path, prof.plant.n_joints)
     loop = LOOP[preset]
-    base = ClosedLoopConfig()
     traj = SineTrajectory(periods=loop["periods"])
     config = {
         "version": __version__,

@@ -83,11 +83,13 @@ ANTI_WINDUP = ("conditional", "back-calculation", "none")
 
 
 def _per_joint(name: str, values: tuple[float, ...], n: int | None = None) -> tuple[float, ...]:
+    if isinstance(values, str | bytes):
+        raise EndoservoError(f"{name}={values!r} must be a tuple with one number per joint")
     try:
         vals = tuple(float(v) for v in values)
-    except TypeError:
+    except (TypeError, ValueError):
         raise EndoservoError(
-            f"{name}={values!r} must be a tuple with one value per joint"
+            f"{name}={values!r} must be a tuple with one number per joint"
         ) from None
     if len(vals) == 0 or (n is not None and len(vals) != n):
         want = "at least one value" if n is None else f"{n} value(s), one per joint"

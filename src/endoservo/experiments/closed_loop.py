@@ -29,9 +29,11 @@ the vision schedule, for the record only (θ̂ and estimation RMSE), unless
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -40,6 +42,7 @@ from numpy.typing import NDArray
 from endoservo.control import (
     Compensator,
     FeedForwardConfig,
+    JointLimits,
     ModelFeedForward,
     MultiRateSchedule,
     NoCompensation,
@@ -63,6 +66,7 @@ from endoservo.experiments.sensors import (
     VisionSensor,
 )
 from endoservo.experiments.trajectories import SineTrajectory
+from endoservo.io import read_json
 from endoservo.plant.tsm import Plant, PlantReading
 
 FloatArray = NDArray[np.float64]
@@ -135,6 +139,10 @@ class ClosedLoopConfig:
             raise EndoservoError(f"encoder_pid_1khz={self.encoder_pid_1khz!r} is not a PIDConfig")
         if not isinstance(self.feedforward, FeedForwardConfig):
             raise EndoservoError(f"feedforward={self.feedforward!r} is not a FeedForwardConfig")
+        if not isinstance(self.observe_vision, bool):
+            raise EndoservoError(
+                f"observe_vision={self.observe_vision!r} is not a bool; valid: true or false"
+            )
         self.schedule()  # validates the rates and the latency
         check_range("frame_drop_probability", self.frame_drop_probability, 0.0, 1.0)
         check_int("seed", self.seed, 0)
@@ -163,6 +171,109 @@ class ClosedLoopConfig:
     def vision_schedule(self) -> MultiRateSchedule:
         """The camera's schedule (with the configured latency)."""
         return make_schedule(self.control_rate_hz, self.vision_rate_hz, self.latency_s or 0.0)
+
+    def check_joints(self, n_joints: int) -> None:
+        """Raise unless every set of gains and of joint limits is for ``n_joints`` joints.
+
+        A trial checks the gains it uses when it starts; this checks them all at once, so
+        that a command can reject a bad loop config before any work.
+        """
+        counts = {
+            name: pid.n_joints
+            for name in ("pid", "encoder_pid", "encoder_pid_1khz")
+            if (pid := getattr(self, name)) is not None
+        }
+        if self.feedforward.joint_limits is not None:
+            counts["feedforward.joint_limits"] = self.feedforward.joint_limits.n_joints
+        for name, count in counts.items():
+            if count != n_joints:
+                raise EndoservoError(
+                    f"{name} is set for {count} joint(s) but the plant has {n_joints}; "
+                    "valid: one value per joint"
+                )
+
+
+#: The nested configs of :class:`ClosedLoopConfig` a loop-config file may set in part.
+_NESTED_CONFIGS: dict[str, type] = {
+    "pid": PIDConfig,
+    "encoder_pid": PIDConfig,
+    "encoder_pid_1khz": PIDConfig,
+    "feedforward": FeedForwardConfig,
+}
+
+
+def _config_from_dict(cls: type, data: object, key_path: str, base: Any) -> Any:
+    """``base`` with the keys of the JSON object ``data`` replaced (lists become tuples).
+
+    ``key_path`` is where ``data`` sits in the file (``"pid.joint_limits"``; ``""`` at the
+    top), for the messages.
+    """
+    label = key_path or "the loop config"
+    if not isinstance(data, dict):
+        raise EndoservoError(f"{label} must be a JSON object, got {type(data).__name__}")
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise EndoservoError(f"{label} has unknown keys {unknown}; valid: {', '.join(names)}")
+    values: dict[str, Any] = {}
+    for key, value in data.items():
+        sub = f"{key_path}.{key}" if key_path else key
+        if value is not None and key == "joint_limits":
+            value = _config_from_dict(JointLimits, value, sub, JointLimits())
+        elif value is not None and cls is ClosedLoopConfig and key in _NESTED_CONFIGS:
+            nested = _NESTED_CONFIGS[key]
+            value = _config_from_dict(nested, value, sub, getattr(base, key) or nested())
+        elif isinstance(value, list):
+            value = tuple(value)
+        values[key] = value
+    try:
+        return dataclasses.replace(base, **values)
+    except EndoservoError as exc:
+        if not key_path:
+            raise
+        raise EndoservoError(f"{key_path}: {exc}") from None
+
+
+def closed_loop_config_from_dict(data: dict[str, Any]) -> ClosedLoopConfig:
+    """A :class:`ClosedLoopConfig` from a JSON object, over the defaults.
+
+    The object has the shape :func:`dataclasses.asdict` gives (what ``endoservo run``
+    saves as ``closed_loop`` in its ``config.json``), but every key is optional: an absent
+    key keeps its default, and a nested object (``pid``, ``encoder_pid``,
+    ``encoder_pid_1khz``, ``feedforward``, ``joint_limits``) sets only the keys it holds,
+    over that field's default (over :class:`~endoservo.control.PIDConfig`'s defaults for
+    ``encoder_pid``, whose default is None). So ``{"pid": {"limit_deg": [15, 25]}}`` is
+    the default loop with θ2's correction limited to ±25°.
+
+    Raises
+    ------
+    EndoservoError
+        For an unknown key (naming it, where it is and the valid keys) or an invalid
+        value (the validators' message, prefixed with where it is).
+    """
+    return _config_from_dict(ClosedLoopConfig, data, "", ClosedLoopConfig())
+
+
+def load_loop_config(path: str | Path) -> ClosedLoopConfig:
+    """Read a loop-config JSON file (:func:`closed_loop_config_from_dict`).
+
+    ``path`` may also be a run's ``config.json``: its ``closed_loop`` section is used.
+
+    Raises
+    ------
+    EndoservoError
+        If the file is missing or not a JSON object, or for any error of
+        :func:`closed_loop_config_from_dict`, prefixed with the path.
+    """
+    data = read_json(path, "loop config", "expected a loop-config JSON file")
+    try:
+        if "closed_loop" in data:
+            return _config_from_dict(
+                ClosedLoopConfig, data["closed_loop"], "closed_loop", ClosedLoopConfig()
+            )
+        return closed_loop_config_from_dict(data)
+    except EndoservoError as exc:
+        raise EndoservoError(f"{path}: {exc}") from None
 
 
 def build_compensator(
