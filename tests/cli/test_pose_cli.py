@@ -246,6 +246,22 @@ def test_experiment_loop_config_sets_the_gains_and_limits(tmp_path):
     assert joints("encoder-pid-30hz") != none
 
 
+def test_bench_loop_uses_the_loop_config(cache, tmp_path):
+    """0.4 s of loop (400 ticks): 13 frames at the default 30 Hz (every 33rd tick: 0, 33,
+    ..., 396), 6 at 15 Hz (every 67th: 0, 67, ..., 335)."""
+    slow = tmp_path / "slow.json"
+    slow.write_text(json.dumps({"vision_rate_hz": 15}))
+    frames = []
+    for extra in ([], ["--loop-config", str(slow)]):
+        js = tmp_path / f"bench{len(extra)}.json"
+        invoke("bench", "loop", "--preset", "quick", "--duration-s", "0.4", "--json", str(js),
+               *extra)  # fmt: skip
+        figures = json.loads(js.read_text())
+        assert figures["compensator"] == "vision-pid" and figures["realtime_factor"] > 0
+        frames.append(figures["frames"])
+    assert frames == [13, 6]
+
+
 @pytest.mark.parametrize(
     ("extra", "match"),
     [

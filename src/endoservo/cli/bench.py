@@ -9,7 +9,7 @@ import typer
 from rich.table import Table
 
 from . import pose
-from ._common import check_json_path, console, maybe_write_json
+from ._common import LoopConfigOpt, check_json_path, console, loop_config, maybe_write_json
 
 app = typer.Typer(help="Benchmarks: they print medians and ratios measured in one process.")
 
@@ -69,6 +69,7 @@ def bench_loop(
     duration_s: Annotated[
         float, typer.Option(help="Simulated seconds of the reference sine.")
     ] = 10.0,
+    loop_config_path: LoopConfigOpt = None,
     json_path: JsonOpt = None,
 ) -> None:
     """Real-time factor of a vision-pid trial, rendering and estimation included (target >= 5)."""
@@ -84,9 +85,14 @@ def bench_loop(
     # the estimate is on the critical path of each frame (the next frame needs its f).
     est, _ = pose.load_estimator(model, preset)
     plant = TendonSheathPlant(load_profile("paper").plant, 180.0)
+    config = loop_config(loop_config_path, plant.n_joints)
     renderer = EndoscopeRenderer(SceneConfig(), background="colon", seed=0)
     figures = run_loop_benchmark(
-        plant, SimulatedCamera(renderer, plant), est, duration_s=duration_s
+        plant,
+        SimulatedCamera(renderer, plant, frame_period_s=1.0 / config.vision_rate_hz),
+        est,
+        config=config,
+        duration_s=duration_s,
     )
     renderer.close()
     figures["torch_threads"] = torch.get_num_threads()
