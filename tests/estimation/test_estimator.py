@@ -14,7 +14,8 @@ from endoservo.dataset import Database, DatabaseConfig, build_database
 from endoservo.embedding import SiameseConfig, TrainConfig
 from endoservo.errors import EndoservoError
 from endoservo.estimation import FourNetworkEstimator, PoseEstimate, train_estimator
-from endoservo.estimation.estimator import _GridLine, parabola_vertex_deg
+from endoservo.estimation import estimator as estimator_module
+from endoservo.estimation.estimator import _GridLine, parabola_vertex_deg, training_jobs
 from endoservo.scene import EndoscopeRenderer
 
 torch.set_num_threads(1)
@@ -208,3 +209,53 @@ def test_train_rejects_size_mismatch(trained: tuple[Database, FourNetworkEstimat
     model = SiameseConfig(input_size=48, filters=(4, 8), kernel_sizes=(3, 3), feature_dim=8)
     with pytest.raises(EndoservoError, match="input_size"):
         train_estimator(db, model, TRAIN, None, progress=False)
+
+
+def test_parallel_training_gives_the_same_weights(
+    trained: tuple[Database, FourNetworkEstimator, Path],
+) -> None:
+    """Two worker processes train each net exactly as the serial loop does (same pairs,
+    seeds and thread count), so every weight is bit-identical, and checkpoints are kept."""
+    db, serial, root = trained
+    parallel = train_estimator(db, MODEL, TRAIN, root / "train_parallel", progress=False, jobs=2)
+    pairs = zip(
+        [serial.theta1_net, *serial.theta2_nets],
+        [parallel.theta1_net, *parallel.theta2_nets],
+        strict=True,
+    )
+    for a, b in pairs:
+        sa, sb = a.state_dict(), b.state_dict()
+        assert sa.keys() == sb.keys()
+        assert all(torch.equal(sa[k], sb[k]) for k in sa)
+    for name in ("theta1", "theta2_1", "theta2_2", "theta2_3"):
+        assert any((root / "train_parallel" / name).iterdir()), f"no checkpoint for {name}"
+    for key, value in serial.features.items():
+        assert np.array_equal(value, parallel.features[key]), key
+
+
+def test_training_jobs_fill_the_cores_without_oversubscribing(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    monkeypatch.delenv("ENDOSERVO_JOBS", raising=False)
+    monkeypatch.setattr(estimator_module.os, "sched_getaffinity", lambda pid: set(range(8)))
+    one = TrainConfig(num_threads=1)
+    assert training_jobs(one, 4) == 4  # capped at the number of nets
+    assert training_jobs(TrainConfig(num_threads=2), 4) == 4
+    assert training_jobs(TrainConfig(num_threads=3), 4) == 2
+    assert training_jobs(TrainConfig(num_threads=0), 4) == 1  # each job uses every core
+    monkeypatch.setattr(estimator_module.os, "sched_getaffinity", lambda pid: {0})
+    assert training_jobs(one, 4) == 1
+    monkeypatch.setenv("ENDOSERVO_JOBS", "3")
+    assert training_jobs(one, 4) == 3
+    monkeypatch.setenv("ENDOSERVO_JOBS", "9")
+    assert training_jobs(one, 4) == 4
+    for bad in ("0", "two", "-1"):
+        monkeypatch.setenv("ENDOSERVO_JOBS", bad)
+        with pytest.raises(EndoservoError, match=f"ENDOSERVO_JOBS='{bad}' is not valid"):
+            training_jobs(one, 4)
+
+
+def test_train_rejects_bad_jobs(trained: tuple[Database, FourNetworkEstimator, Path]) -> None:
+    db = trained[0]
+    with pytest.raises(EndoservoError, match="jobs=0 is out of range"):
+        train_estimator(db, MODEL, TRAIN, progress=False, jobs=0)

@@ -53,7 +53,7 @@ def load_estimator(model: Path | None, preset: str, subgrid: bool = True):
         console.print(f"model: {model}")
         directory = model
     else:
-        est, directory, built = ensure_model(get_preset(preset))
+        est, directory, built = ensure_model(get_preset(preset), jobs=None)
         console.print(f"model: {directory}" + (" (trained now)" if built else " (cached)"))
     est.subgrid = subgrid
     return est, directory

@@ -118,7 +118,7 @@ def run(
         )
         return
 
-    est, model_path = ensure_model(pose_preset)[:2]
+    est, model_path = ensure_model(pose_preset, jobs=None)[:2]
     console.print(f"model: {model_path}")
     work = cached.with_name(cached.name + ".partial")
     shutil.rmtree(work, ignore_errors=True)

@@ -39,12 +39,14 @@ A directory holding ``theta1/`` and ``theta2_<k>/`` (each a
 from __future__ import annotations
 
 import hashlib
+import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
 from safetensors import SafetensorError
 from safetensors.numpy import load as st_load
 from safetensors.numpy import save as st_save
@@ -58,6 +60,7 @@ from endoservo.dataset.database import (
     paper_datasets,
 )
 from endoservo.embedding import (
+    EpochInfo,
     SiameseConfig,
     SiameseNet,
     TrainConfig,
@@ -66,7 +69,7 @@ from endoservo.embedding import (
     save_model,
     train_siamese,
 )
-from endoservo.errors import EndoservoError, check_positive
+from endoservo.errors import EndoservoError, check_int, check_positive
 from endoservo.io import read_format_record, write_bytes_atomic, write_json_atomic
 from endoservo.retrieval import make_index
 from endoservo.vision import SegmentationConfig, segment
@@ -429,6 +432,135 @@ class FourNetworkEstimator:
             raise EndoservoError(f"{directory} is corrupted ({exc!r})") from None
 
 
+def training_jobs(train_config: TrainConfig, n_nets: int) -> int:
+    """How many networks to train at once: ``$ENDOSERVO_JOBS``, else as many as the cores
+    allow without oversubscribing them.
+
+    Each job uses ``train_config.num_threads`` threads (0: every core), so the default is
+    ``cores // threads`` (at least 1, at most ``n_nets``): 2 on a 2-core machine for the
+    single-threaded ``quick`` and ``default`` presets, 1 for the ``paper`` preset, whose
+    training uses every core.
+
+    Raises
+    ------
+    EndoservoError
+        If ``$ENDOSERVO_JOBS`` is not an integer >= 1.
+    """
+    text = os.environ.get("ENDOSERVO_JOBS", "").strip()
+    if text:
+        try:
+            jobs = int(text)
+        except ValueError:
+            jobs = 0
+        if jobs < 1:
+            raise EndoservoError(f"ENDOSERVO_JOBS={text!r} is not valid; valid: an integer >= 1")
+        return min(jobs, n_nets)
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = max(1, cores or 1)
+    per_job = train_config.num_threads or cores
+    return max(1, min(n_nets, cores // per_job))
+
+
+#: The masks a training worker process trains on, set once by :func:`_init_worker`.
+_WORKER_MASKS: dict[str, np.ndarray] = {}
+
+
+def _init_worker(xb: np.ndarray, xr: np.ndarray) -> None:
+    _WORKER_MASKS.update(xb=xb, xr=xr)
+
+
+def _train_in_worker(
+    name: str,
+    xb_index: np.ndarray,
+    xr_index: np.ndarray,
+    labels: np.ndarray,
+    model_config: SiameseConfig,
+    train_config: TrainConfig,
+    checkpoint_dir: Path | None,
+    events: Any,
+) -> dict[str, np.ndarray]:
+    """Train one network in a worker process; returns its weights (the state dict)."""
+
+    def report(info: EpochInfo) -> None:
+        if events is not None:
+            events.put((name, info.epoch, info.epochs, info.loss))
+
+    result = train_siamese(
+        _WORKER_MASKS["xb"][xb_index],
+        _WORKER_MASKS["xr"][xr_index],
+        labels,
+        model_config,
+        train_config,
+        checkpoint_dir,
+        progress=False,
+        callback=report,
+    )
+    return {k: v.detach().cpu().numpy() for k, v in result.model.state_dict().items()}
+
+
+def _train_parallel(
+    db: Database,
+    sets: dict[str, Any],
+    names: list[str],
+    model_config: SiameseConfig,
+    train_config: TrainConfig,
+    out_dir: str | Path | None,
+    jobs: int,
+    progress: bool,
+) -> list[SiameseNet]:
+    """Train ``names`` in ``jobs`` spawned processes, each as :func:`train_siamese` would
+    in this one (same seeds, same thread count): the weights are identical."""
+    import multiprocessing as mp
+    import queue
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    from rich.progress import Progress
+
+    ctx = mp.get_context("spawn")  # fork after torch's thread pool started can deadlock
+    with (
+        ctx.Manager() as manager,
+        ProcessPoolExecutor(
+            jobs, mp_context=ctx, initializer=_init_worker, initargs=(db.xb, db.xr)
+        ) as pool,
+        Progress(disable=not progress, transient=False) as bar,
+    ):
+        events = manager.Queue()
+        tasks = {n: bar.add_task(f"{n}: waiting", total=train_config.epochs) for n in names}
+        futures = {
+            pool.submit(
+                _train_in_worker,
+                n,
+                sets[n].xb_index,
+                sets[n].xr_index,
+                sets[n].labels,
+                model_config,
+                train_config,
+                None if out_dir is None else Path(out_dir) / n,
+                events,
+            ): n
+            for n in names
+        }
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            while True:
+                try:
+                    n, epoch, epochs, loss = events.get_nowait()
+                except queue.Empty:
+                    break
+                text = f"{n}: epoch {epoch}/{epochs} loss {loss:.4f}"
+                bar.update(tasks[n], completed=epoch, description=text)
+            for f in done:
+                f.result()  # re-raise a worker's error here
+        weights = {futures[f]: f.result() for f in futures}
+    nets = []
+    for n in names:
+        net = SiameseNet(model_config)
+        net.load_state_dict({k: torch.from_numpy(v) for k, v in weights[n].items()})
+        nets.append(net.eval())
+    return nets
+
+
 def train_estimator(
     db: Database,
     model_config: SiameseConfig | None = None,
@@ -439,6 +571,7 @@ def train_estimator(
     pair_seed: int = 0,
     index: str = "kdtree",
     progress: bool = True,
+    jobs: int = 1,
 ) -> FourNetworkEstimator:
     """Train N_theta1 and N_theta2^k on the Table I datasets of ``db``.
 
@@ -459,6 +592,10 @@ def train_estimator(
         Retrieval backend of the returned estimator.
     progress
         Rich progress bars.
+    jobs
+        Networks trained at once, each in its own process (:func:`training_jobs` gives a
+        default for the machine). Every network is trained exactly as with ``jobs=1``
+        (same data, seeds and thread count), so the weights do not depend on ``jobs``.
 
     Returns
     -------
@@ -474,15 +611,20 @@ def train_estimator(
             f"the database masks are {db.image_size} px but model_config.input_size is "
             f"{model_config.input_size}; valid: equal sizes"
         )
+    check_int("jobs", jobs, 1)
     sets = paper_datasets(db, theta1_splits, seed=pair_seed)
-    nets = []
-    for name in ["theta1"] + [f"theta2_{k}" for k in range(1, len(theta1_splits) + 1)]:
-        ps = sets[name]
-        ckpt = None if out_dir is None else Path(out_dir) / name
-        result = train_siamese(
-            ps.x1, ps.x2, ps.labels, model_config, train_config, ckpt, progress=progress
-        )
-        nets.append(result.model)
+    names = ["theta1"] + [f"theta2_{k}" for k in range(1, len(theta1_splits) + 1)]
+    if jobs > 1:
+        nets = _train_parallel(db, sets, names, model_config, train_config, out_dir, jobs, progress)
+    else:
+        nets = []
+        for name in names:
+            ps = sets[name]
+            ckpt = None if out_dir is None else Path(out_dir) / name
+            result = train_siamese(
+                ps.x1, ps.x2, ps.labels, model_config, train_config, ckpt, progress=progress
+            )
+            nets.append(result.model)
     return FourNetworkEstimator(
         nets[0],
         nets[1:],

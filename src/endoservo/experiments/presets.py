@@ -32,6 +32,7 @@ from endoservo.dataset import PAPER_THETA1_SPLITS, Database, DatabaseConfig, bui
 from endoservo.embedding import SiameseConfig, TrainConfig
 from endoservo.errors import EndoservoError, check_choice, check_positive
 from endoservo.estimation import FourNetworkEstimator, train_estimator
+from endoservo.estimation.estimator import training_jobs
 
 PRESET_NAMES = ("quick", "default", "paper")
 
@@ -157,12 +158,17 @@ def ensure_database(
 
 
 def ensure_model(
-    preset: PosePreset, root: Path | None = None, progress: bool = True
+    preset: PosePreset, root: Path | None = None, progress: bool = True, jobs: int | None = 1
 ) -> tuple[FourNetworkEstimator, Path, bool]:
     """Load the preset's estimator from the cache, or build the database and train it.
 
     Training checkpoints each network after every epoch, so an interrupted run resumes.
     The finished estimator is written to a temporary directory and renamed into place.
+    ``jobs`` networks are trained at once (``None``:
+    :func:`~endoservo.estimation.estimator.training_jobs`); the weights do not depend on
+    it. With ``jobs > 1`` the workers are spawned processes, which re-import the calling
+    script's ``__main__``: call it under ``if __name__ == "__main__":``, as the
+    ``endoservo`` command does.
 
     Returns
     -------
@@ -182,6 +188,7 @@ def ensure_model(
         ckpt,
         theta1_splits=preset.theta1_splits,
         progress=progress,
+        jobs=training_jobs(preset.train, len(preset.theta1_splits) + 1) if jobs is None else jobs,
     )
     target.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
