@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import torch
 
+from endoservo import parallel
 from endoservo.dataset import Database, DatabaseConfig, build_database
 from endoservo.embedding import SiameseConfig, TrainConfig
 from endoservo.errors import EndoservoError
 from endoservo.estimation import FourNetworkEstimator, PoseEstimate, train_estimator
-from endoservo.estimation import estimator as estimator_module
 from endoservo.estimation.estimator import _GridLine, parabola_vertex_deg, training_jobs
 from endoservo.scene import EndoscopeRenderer
 
@@ -237,13 +237,13 @@ def test_training_jobs_fill_the_cores_without_oversubscribing(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     monkeypatch.delenv("ENDOSERVO_JOBS", raising=False)
-    monkeypatch.setattr(estimator_module.os, "sched_getaffinity", lambda pid: set(range(8)))
+    monkeypatch.setattr(parallel.os, "sched_getaffinity", lambda pid: set(range(8)))
     one = TrainConfig(num_threads=1)
     assert training_jobs(one, 4) == 4  # capped at the number of nets
     assert training_jobs(TrainConfig(num_threads=2), 4) == 4
     assert training_jobs(TrainConfig(num_threads=3), 4) == 2
     assert training_jobs(TrainConfig(num_threads=0), 4) == 1  # each job uses every core
-    monkeypatch.setattr(estimator_module.os, "sched_getaffinity", lambda pid: {0})
+    monkeypatch.setattr(parallel.os, "sched_getaffinity", lambda pid: {0})
     assert training_jobs(one, 4) == 1
     monkeypatch.setenv("ENDOSERVO_JOBS", "3")
     assert training_jobs(one, 4) == 3

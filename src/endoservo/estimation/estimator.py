@@ -39,7 +39,6 @@ A directory holding ``theta1/`` and ``theta2_<k>/`` (each a
 from __future__ import annotations
 
 import hashlib
-import os
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -71,6 +70,7 @@ from endoservo.embedding import (
 )
 from endoservo.errors import EndoservoError, check_int, check_positive
 from endoservo.io import read_format_record, write_bytes_atomic, write_json_atomic
+from endoservo.parallel import spawn_pool, worker_count
 from endoservo.retrieval import make_index
 from endoservo.vision import SegmentationConfig, segment
 
@@ -433,32 +433,11 @@ class FourNetworkEstimator:
 
 
 def training_jobs(train_config: TrainConfig, n_nets: int) -> int:
-    """How many networks to train at once: ``$ENDOSERVO_JOBS``, else as many as the cores
-    allow without oversubscribing them.
-
-    Each job uses ``train_config.num_threads`` threads (0: every core), so the default is
-    ``cores // threads`` (at least 1, at most ``n_nets``): 2 on a 2-core machine for the
-    single-threaded ``quick`` and ``default`` presets, 1 for the ``paper`` preset, whose
-    training uses every core.
-
-    Raises
-    ------
-    EndoservoError
-        If ``$ENDOSERVO_JOBS`` is not an integer >= 1.
-    """
-    text = os.environ.get("ENDOSERVO_JOBS", "").strip()
-    if text:
-        try:
-            jobs = int(text)
-        except ValueError:
-            jobs = 0
-        if jobs < 1:
-            raise EndoservoError(f"ENDOSERVO_JOBS={text!r} is not valid; valid: an integer >= 1")
-        return min(jobs, n_nets)
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    cores = max(1, cores or 1)
-    per_job = train_config.num_threads or cores
-    return max(1, min(n_nets, cores // per_job))
+    """How many of ``n_nets`` networks to train at once (:func:`~endoservo.parallel.
+    worker_count` with ``train_config.num_threads`` threads each): 2 on a 2-core machine
+    for the single-threaded ``quick`` and ``default`` presets, 1 for the ``paper`` preset,
+    whose training uses every core; ``$ENDOSERVO_JOBS`` when it is set."""
+    return worker_count(train_config.num_threads, n_nets)
 
 
 #: The masks a training worker process trains on, set once by :func:`_init_worker`.
@@ -512,16 +491,13 @@ def _train_parallel(
     in this one (same seeds, same thread count): the weights are identical."""
     import multiprocessing as mp
     import queue
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures import FIRST_COMPLETED, wait
 
     from rich.progress import Progress
 
-    ctx = mp.get_context("spawn")  # fork after torch's thread pool started can deadlock
     with (
-        ctx.Manager() as manager,
-        ProcessPoolExecutor(
-            jobs, mp_context=ctx, initializer=_init_worker, initargs=(db.xb, db.xr)
-        ) as pool,
+        mp.get_context("spawn").Manager() as manager,
+        spawn_pool(jobs, _init_worker, (db.xb, db.xr)) as pool,
         Progress(disable=not progress, transient=False) as bar,
     ):
         events = manager.Queue()
