@@ -1,5 +1,9 @@
 """Worker processes for the embarrassingly parallel stages (training the four networks,
-the Table II trials).
+the Fig. 7 evaluations, the Table II trials).
+
+:func:`run_tasks` runs ``fn(context, *task, emit=...)`` for every task, in this process
+(``jobs=1``) or in ``jobs`` spawned workers that receive ``context`` once; ``emit`` sends
+progress events back to the caller either way.
 
 Workers are *spawned*, never forked: a fork taken after torch's thread pool or an EGL
 context has started can deadlock or share GL state. A spawned worker re-imports the
@@ -15,8 +19,10 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+import queue
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from contextlib import ExitStack
 from typing import Any
 
 from endoservo.errors import EndoservoError
@@ -76,3 +82,94 @@ def spawn_pool(
     return ProcessPoolExecutor(
         jobs, mp_context=mp.get_context("spawn"), initializer=initializer, initargs=initargs
     )
+
+
+#: What :func:`run_tasks` gave a worker process (set once per worker by :func:`_init`).
+_WORKER_STATE: dict[str, Any] = {}
+
+
+def _init(context: Any, threads: int) -> None:
+    if threads > 0:
+        import torch
+
+        torch.set_num_threads(threads)
+    _WORKER_STATE["context"] = context
+
+
+def _call(fn: Callable[..., Any], task: tuple[Any, ...], events: Any) -> Any:
+    emit = None if events is None else events.put
+    return fn(_WORKER_STATE["context"], *task, emit=emit)
+
+
+def _drain(events: Any, on_event: Callable[[Any], None] | None) -> None:
+    if events is None or on_event is None:
+        return
+    while True:
+        try:
+            on_event(events.get_nowait())
+        except queue.Empty:
+            return
+
+
+def run_tasks(
+    fn: Callable[..., Any],
+    tasks: Sequence[tuple[Any, ...]],
+    *,
+    context: Any = None,
+    jobs: int = 1,
+    worker_threads: int = 0,
+    on_event: Callable[[Any], None] | None = None,
+    on_done: Callable[[int, Any], None] | None = None,
+) -> None:
+    """Run ``fn(context, *task, emit=emit)`` for every task.
+
+    Parameters
+    ----------
+    fn
+        A module-level function (workers import it by name). ``emit`` is a callable that
+        sends one progress event to ``on_event`` (None when there is no ``on_event``).
+    tasks
+        The arguments of each call, after ``context``.
+    context
+        What every call shares (the database, the estimator); sent to each worker once.
+    jobs
+        1: every call runs here, in order. More: in that many spawned workers (at most
+        one per task), in any order.
+    worker_threads
+        torch threads of each worker (0: torch's default); this process keeps its own.
+    on_event
+        Called here with each event a task emitted.
+    on_done
+        Called here with ``(task index, result)`` as each task finishes, so that the
+        caller keeps only what it needs of each result.
+
+    Raises
+    ------
+    Exception
+        The first error of a task, after the tasks already running have finished (the
+        ones not started are cancelled).
+    """
+    done_cb = on_done or (lambda i, result: None)
+    if jobs <= 1:
+        for i, task in enumerate(tasks):
+            done_cb(i, fn(context, *task, emit=on_event))
+        return
+    with ExitStack() as stack:
+        events = None
+        if on_event is not None:
+            events = stack.enter_context(mp.get_context("spawn").Manager()).Queue()
+        pool = stack.enter_context(
+            spawn_pool(min(jobs, len(tasks)), _init, (context, worker_threads))
+        )
+        futures = {pool.submit(_call, fn, task, events): i for i, task in enumerate(tasks)}
+        pending = set(futures)
+        try:
+            while pending:
+                finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+                _drain(events, on_event)
+                for future in finished:
+                    done_cb(futures[future], future.result())
+        except BaseException:
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        _drain(events, on_event)

@@ -111,10 +111,12 @@ def write_report(results: dict[str, Any], out_dir: Path) -> Path:
         lines += ["## Segmentation IoU", "", *_table(["background", "mean", "p10"], rows)]
     if "latency_ms" in results:
         lat = results["latency_ms"]
+        jobs = results.get("table2_jobs", 1)
+        where = f" ({jobs} trials at a time, one torch thread each)" if jobs > 1 else ""
         lines += [
             "## Latency",
             "",
-            f"Frame to estimate, in the closed loop: p50 {_f(lat['p50'])} "
+            f"Frame to estimate, in the closed loop{where}: p50 {_f(lat['p50'])} "
             f"ms, p99 {_f(lat['p99'])} ms (paper: within 10 ms on an RTX 2080 Ti).",
             "",
         ]

@@ -184,6 +184,52 @@ def test_run_quick_writes_the_documented_results_and_reuses_them(cache, tmp_path
     assert "identical run found in the cache" in again
 
 
+def test_table2_trials_in_parallel_equal_the_serial_ones(cache):
+    """Two worker processes give Table II's rows bit for bit (but for the measured
+    latency), and the same examples."""
+    from endoservo.cli.pose import load_estimator
+    from endoservo.experiments.closed_loop import ClosedLoopConfig
+    from endoservo.experiments.table2 import run_table2
+    from endoservo.experiments.trajectories import SineTrajectory
+    from endoservo.plant.profiles import load_profile
+
+    est, _ = load_estimator(None, "quick")
+    args = (load_profile("paper").plant, (90.0,), ("none", "vision-pid"), 2, ClosedLoopConfig(),
+            SineTrajectory(periods=2))  # fmt: skip
+    labels = []
+    serial = run_table2(*args, estimator=est, jobs=1)
+    parallel = run_table2(*args, estimator=est, jobs=2, on_trial=labels.append)
+
+    def timeless(rows):  # the latency is wall time: it differs between any two runs
+        return [{k: v for k, v in r.items() if not k.startswith("latency")} for r in rows]
+
+    assert timeless(parallel.trial_rows) == timeless(serial.trial_rows)
+    assert timeless(parallel.rows) == timeless(serial.rows)
+    cells = [(90.0, "none"), (90.0, "vision-pid")]
+    assert list(parallel.examples) == list(serial.examples) == cells
+    a, b = parallel.examples[(90.0, "vision-pid")], serial.examples[(90.0, "vision-pid")]
+    assert np.array_equal(a.theta_deg, b.theta_deg)
+    assert np.array_equal(a.theta_hat_deg, b.theta_hat_deg, equal_nan=True)
+    assert sorted(labels) == sorted(["none at 90°, trial 1/1", "vision-pid at 90°, trial 1/2",
+                                     "vision-pid at 90°, trial 2/2"])  # fmt: skip
+
+
+def test_pose_evaluation_in_parallel_equals_the_serial_one(cache, monkeypatch):
+    from endoservo.cli.pose import load_estimator, run_pose_evaluation
+
+    est, _ = load_estimator(None, "quick")
+    runs = {}
+    for jobs in ("1", "2"):
+        monkeypatch.setenv("ENDOSERVO_JOBS", jobs)
+        runs[jobs] = run_pose_evaluation(est, "quick", ["colon", "larynx"], None)[1]
+    serial, parallel = runs["1"], runs["2"]
+    assert [(e.case, e.background) for e in parallel] == [(e.case, e.background) for e in serial]
+    assert len(serial) == 5  # the training images, then sine and teleop on each background
+    for a, b in zip(serial, parallel, strict=True):
+        assert np.array_equal(a.theta_hat_deg, b.theta_hat_deg)
+        assert np.array_equal(a.confidence, b.confidence)
+
+
 def master_csv(tmp_path, duration_s: float = 3.0):
     """A short master trajectory (CSV) within the joint ranges, so a vision trial is fast."""
     t = np.arange(0.0, duration_s, 0.01)

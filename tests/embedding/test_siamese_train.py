@@ -222,3 +222,18 @@ def test_paper_defaults() -> None:
     cfg = TrainConfig()
     assert (cfg.optimizer, cfg.batch_size, cfg.lr, cfg.lr_decay) == ("adam", 200, 1e-5, 0.96)
     assert (cfg.margin, cfg.l2_alpha) == (1.0, 0.01)
+
+
+def test_on_batch_counts_the_batches_this_call_runs(small_pairs, tmp_path: Path) -> None:
+    per_epoch = -(-len(small_pairs[2]) // SHORT.batch_size)  # ceil
+    two = TrainConfig(**{**SHORT.to_dict(), "epochs": 2})
+    calls: list[tuple[int, int, str]] = []
+    train_siamese(*small_pairs, MODEL, two, tmp_path, progress=False,
+                  on_batch=lambda *c: calls.append(c))  # fmt: skip
+    assert [c[:2] for c in calls] == [(i, 2 * per_epoch) for i in range(1, 2 * per_epoch + 1)]
+    assert calls[0][2].startswith("epoch 1/2 loss ") and calls[-1][2].startswith("epoch 2/2")
+    calls.clear()  # resumed at epoch 2 of 4: this call runs epochs 3 and 4
+    train_siamese(*small_pairs, MODEL, SHORT, tmp_path, progress=False,
+                  on_batch=lambda *c: calls.append(c))  # fmt: skip
+    assert [c[:2] for c in calls] == [(i, 2 * per_epoch) for i in range(1, 2 * per_epoch + 1)]
+    assert calls[0][2].startswith("epoch 3/4 loss ")

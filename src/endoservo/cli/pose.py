@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import numpy as np
 import typer
@@ -161,11 +161,12 @@ def run_pose_evaluation(est, preset_name: str, backgrounds: list[str], out: Path
     from endoservo.experiments.pose_eval import (
         background_label,
         evaluate_training_images,
-        evaluate_trajectory,
         pose_rows,
         strip_examples,
+        trajectory_task,
     )
     from endoservo.experiments.presets import ensure_database, get_preset
+    from endoservo.parallel import run_tasks, worker_count
     from endoservo.plots.pose import plot_fig7, plot_strip
 
     p = get_preset(preset_name)
@@ -173,18 +174,27 @@ def run_pose_evaluation(est, preset_name: str, backgrounds: list[str], out: Path
     db = ensure_database(p) if est.image_size == p.database.image_size else None
     if db is not None:
         evals.append(evaluate_training_images(est, db, p.eval_training_fraction))
+    cases = [(case, bg) for bg in backgrounds for case in ("sine", "teleop")]
+    found: list[Any] = [None] * len(cases)
     with _frame_progress() as bar:
-        for bg in backgrounds:
-            for case in ("sine", "teleop"):
-                task = bar.add_task(f"{case} on {background_label(bg)}", total=None)
-                ev = evaluate_trajectory(
-                    est,
-                    case,
-                    bg,
-                    p.eval_duration_s,
-                    on_frame=lambda i, n, task=task: bar.update(task, completed=i, total=n),
-                )
-                evals.append(ev)
+        tasks = [bar.add_task(f"{c} on {background_label(bg)}", total=None) for c, bg in cases]
+
+        def on_frames(event: tuple[int, int, int]) -> None:
+            i, done, total = event
+            bar.update(tasks[i], completed=done, total=total)
+
+        # Each case renders and estimates its own frames: in parallel (one torch thread
+        # each, which gives the same estimates) when the cores allow.
+        run_tasks(
+            trajectory_task,
+            [(i, c, bg, p.eval_duration_s) for i, (c, bg) in enumerate(cases)],
+            context=est,
+            jobs=worker_count(1, len(cases)),
+            worker_threads=1,
+            on_event=on_frames,
+            on_done=found.__setitem__,
+        )
+    evals += found
     rows = pose_rows(evals)
     figures: dict[str, str] = {}
     if out is not None:

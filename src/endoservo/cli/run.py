@@ -25,6 +25,7 @@ import typer
 from endoservo import __version__
 from endoservo.errors import check_choice
 from endoservo.io import ensure_output_dir, write_json_atomic, write_text_atomic
+from endoservo.parallel import worker_count
 from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile
 
 from ._common import LoopConfigOpt, console, loop_config, rows_table
@@ -137,6 +138,7 @@ def run(
         transient=True,
     ) as bar:
         task = bar.add_task("trials", total=None)
+        jobs = worker_count(1, len(loop["bends"]) * len(COMPENSATOR_ORDER) * loop["trials"])
         table = run_table2(
             prof.plant,
             loop["bends"],
@@ -147,6 +149,7 @@ def run(
             estimator=est,
             background=loop["background"],
             on_trial=lambda label: bar.update(task, description=label, advance=1),
+            jobs=jobs,
         )
     figures["fig8"] = plot_fig8(table.examples, loop["bends"], traj, work / "fig8.png").name
     for (bend, comp), res in table.examples.items():
@@ -168,6 +171,7 @@ def run(
             "p50": float(np.percentile(lat, 50)) if lat.size else None,
             "p99": float(np.percentile(lat, 99)) if lat.size else None,
         },
+        "table2_jobs": jobs,
         "figures": figures,
         "wall_time_s": time.perf_counter() - start,
     }

@@ -314,6 +314,7 @@ def train_siamese(
     checkpoint_dir: str | Path | None = None,
     progress: bool = True,
     callback: Callable[[EpochInfo], None] | None = None,
+    on_batch: Callable[[int, int, str], None] | None = None,
 ) -> TrainResult:
     """Train a siamese CNN on labelled pairs of masks.
 
@@ -333,6 +334,10 @@ def train_siamese(
     callback
         Called after every epoch (after its checkpoint is written) with an
         :class:`EpochInfo`; an exception raised there stops training, resumably.
+    on_batch
+        Called after every batch with ``(done, total, text)``: the batches done and to
+        do in this call, and the progress bar's text (epoch and loss), for a caller that
+        draws its own progress (another process does not see this one's bar).
 
     Returns
     -------
@@ -401,12 +406,11 @@ def train_siamese(
                     optimizer.step()
                     total += float(loss.detach()) * len(idx)
                     contrastive += float(c_loss.detach()) * len(idx)
-                    shown = float(loss.detach())
-                    bar.update(
-                        task,
-                        advance=1,
-                        description=f"epoch {epoch + 1}/{tc.epochs} loss {shown:.4f}",
-                    )
+                    text = f"epoch {epoch + 1}/{tc.epochs} loss {float(loss.detach()):.4f}"
+                    bar.update(task, advance=1, description=text)
+                    if on_batch is not None:
+                        done = (epoch - start) * n_batches + b + 1
+                        on_batch(done, (tc.epochs - start) * n_batches, text)
                 scheduler.step()
                 history["loss"].append(total / n)
                 history["contrastive"].append(contrastive / n)

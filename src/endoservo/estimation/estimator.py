@@ -40,12 +40,14 @@ from __future__ import annotations
 
 import hashlib
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from safetensors import SafetensorError
 from safetensors.numpy import load as st_load
 from safetensors.numpy import save as st_save
@@ -59,7 +61,6 @@ from endoservo.dataset.database import (
     paper_datasets,
 )
 from endoservo.embedding import (
-    EpochInfo,
     SiameseConfig,
     SiameseNet,
     TrainConfig,
@@ -70,7 +71,7 @@ from endoservo.embedding import (
 )
 from endoservo.errors import EndoservoError, check_int, check_positive
 from endoservo.io import read_format_record, write_bytes_atomic, write_json_atomic
-from endoservo.parallel import spawn_pool, worker_count
+from endoservo.parallel import run_tasks, worker_count
 from endoservo.retrieval import make_index
 from endoservo.vision import SegmentationConfig, segment
 
@@ -440,15 +441,8 @@ def training_jobs(train_config: TrainConfig, n_nets: int) -> int:
     return worker_count(train_config.num_threads, n_nets)
 
 
-#: The masks a training worker process trains on, set once by :func:`_init_worker`.
-_WORKER_MASKS: dict[str, np.ndarray] = {}
-
-
-def _init_worker(xb: np.ndarray, xr: np.ndarray) -> None:
-    _WORKER_MASKS.update(xb=xb, xr=xr)
-
-
-def _train_in_worker(
+def _train_task(
+    masks: tuple[np.ndarray, np.ndarray],
     name: str,
     xb_index: np.ndarray,
     xr_index: np.ndarray,
@@ -456,85 +450,27 @@ def _train_in_worker(
     model_config: SiameseConfig,
     train_config: TrainConfig,
     checkpoint_dir: Path | None,
-    events: Any,
+    *,
+    emit: Callable[[Any], None] | None,
 ) -> dict[str, np.ndarray]:
-    """Train one network in a worker process; returns its weights (the state dict)."""
+    """Train one network (:func:`~endoservo.parallel.run_tasks` task); its weights."""
+    xb, xr = masks
 
-    def report(info: EpochInfo) -> None:
-        if events is not None:
-            events.put((name, info.epoch, info.epochs, info.loss))
+    def report(done: int, total: int, text: str) -> None:
+        if emit is not None:
+            emit((name, done, total, text))
 
     result = train_siamese(
-        _WORKER_MASKS["xb"][xb_index],
-        _WORKER_MASKS["xr"][xr_index],
+        xb[xb_index],
+        xr[xr_index],
         labels,
         model_config,
         train_config,
         checkpoint_dir,
         progress=False,
-        callback=report,
+        on_batch=report,
     )
     return {k: v.detach().cpu().numpy() for k, v in result.model.state_dict().items()}
-
-
-def _train_parallel(
-    db: Database,
-    sets: dict[str, Any],
-    names: list[str],
-    model_config: SiameseConfig,
-    train_config: TrainConfig,
-    out_dir: str | Path | None,
-    jobs: int,
-    progress: bool,
-) -> list[SiameseNet]:
-    """Train ``names`` in ``jobs`` spawned processes, each as :func:`train_siamese` would
-    in this one (same seeds, same thread count): the weights are identical."""
-    import multiprocessing as mp
-    import queue
-    from concurrent.futures import FIRST_COMPLETED, wait
-
-    from rich.progress import Progress
-
-    with (
-        mp.get_context("spawn").Manager() as manager,
-        spawn_pool(jobs, _init_worker, (db.xb, db.xr)) as pool,
-        Progress(disable=not progress, transient=False) as bar,
-    ):
-        events = manager.Queue()
-        tasks = {n: bar.add_task(f"{n}: waiting", total=train_config.epochs) for n in names}
-        futures = {
-            pool.submit(
-                _train_in_worker,
-                n,
-                sets[n].xb_index,
-                sets[n].xr_index,
-                sets[n].labels,
-                model_config,
-                train_config,
-                None if out_dir is None else Path(out_dir) / n,
-                events,
-            ): n
-            for n in names
-        }
-        pending = set(futures)
-        while pending:
-            done, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            while True:
-                try:
-                    n, epoch, epochs, loss = events.get_nowait()
-                except queue.Empty:
-                    break
-                text = f"{n}: epoch {epoch}/{epochs} loss {loss:.4f}"
-                bar.update(tasks[n], completed=epoch, description=text)
-            for f in done:
-                f.result()  # re-raise a worker's error here
-        weights = {futures[f]: f.result() for f in futures}
-    nets = []
-    for n in names:
-        net = SiameseNet(model_config)
-        net.load_state_dict({k: torch.from_numpy(v) for k, v in weights[n].items()})
-        nets.append(net.eval())
-    return nets
 
 
 def train_estimator(
@@ -590,17 +526,40 @@ def train_estimator(
     check_int("jobs", jobs, 1)
     sets = paper_datasets(db, theta1_splits, seed=pair_seed)
     names = ["theta1"] + [f"theta2_{k}" for k in range(1, len(theta1_splits) + 1)]
-    if jobs > 1:
-        nets = _train_parallel(db, sets, names, model_config, train_config, out_dir, jobs, progress)
-    else:
-        nets = []
-        for name in names:
-            ps = sets[name]
-            ckpt = None if out_dir is None else Path(out_dir) / name
-            result = train_siamese(
-                ps.x1, ps.x2, ps.labels, model_config, train_config, ckpt, progress=progress
-            )
-            nets.append(result.model)
+    tasks = [
+        (
+            n,
+            sets[n].xb_index,
+            sets[n].xr_index,
+            sets[n].labels,
+            model_config,
+            train_config,
+            None if out_dir is None else Path(out_dir) / n,
+        )
+        for n in names
+    ]
+    weights: dict[str, dict[str, np.ndarray]] = {}
+    columns = (TextColumn("[bold]SCNN[/] {task.description}"), BarColumn(), TimeElapsedColumn())
+    with Progress(*columns, disable=not progress) as bar:
+        bars = {n: bar.add_task(f"{n}: waiting", total=None) for n in names}
+
+        def on_batch(event: tuple[str, int, int, str]) -> None:
+            n, done, total, text = event
+            bar.update(bars[n], completed=done, total=total, description=f"{n}: {text}")
+
+        run_tasks(
+            _train_task,
+            tasks,
+            context=(db.xb, db.xr),
+            jobs=jobs,
+            on_event=on_batch,
+            on_done=lambda i, w: weights.__setitem__(names[i], w),
+        )
+    nets = []
+    for n in names:
+        net = SiameseNet(model_config)
+        net.load_state_dict({k: torch.from_numpy(v) for k, v in weights[n].items()})
+        nets.append(net.eval())
     return FourNetworkEstimator(
         nets[0],
         nets[1:],

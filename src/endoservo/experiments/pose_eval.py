@@ -23,6 +23,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -40,6 +41,8 @@ FloatArray = NDArray[np.float64]
 CAMERA_RATE_HZ = 30.0
 #: First frame index of evaluation frames: their per-frame noise differs from the database's.
 EVAL_FRAME_OFFSET = 1_000_000
+#: How often (frames) a parallel evaluation reports its progress.
+PROGRESS_EVERY_FRAMES = 10
 
 
 @dataclass(frozen=True)
@@ -114,6 +117,25 @@ def evaluate_trajectory(
             on_frame(i + 1, len(t))
     renderer.close()
     return TrajectoryEvaluation(case, background_label(background), t, theta, hat, conf, ms)
+
+
+def trajectory_task(
+    estimator: FourNetworkEstimator,
+    index: int,
+    case: str,
+    background: str,
+    duration_s: float,
+    *,
+    emit: Callable[[Any], None] | None,
+) -> TrajectoryEvaluation:
+    """:func:`evaluate_trajectory` as a :func:`~endoservo.parallel.run_tasks` task: emits
+    ``(index, frames done, frames)`` every :data:`PROGRESS_EVERY_FRAMES` frames."""
+
+    def report(done: int, total: int) -> None:
+        if emit is not None and (done % PROGRESS_EVERY_FRAMES == 0 or done == total):
+            emit((index, done, total))
+
+    return evaluate_trajectory(estimator, case, background, duration_s, on_frame=report)
 
 
 def evaluate_training_images(

@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from endoservo.errors import check_int
 from endoservo.experiments.closed_loop import (
     VISION_COMPENSATORS,
     ClosedLoopConfig,
@@ -32,6 +33,7 @@ from endoservo.experiments.closed_loop import (
 )
 from endoservo.experiments.sensors import SimulatedCamera
 from endoservo.experiments.trajectories import SineTrajectory
+from endoservo.parallel import run_tasks
 from endoservo.plant.config import PlantConfig
 from endoservo.plant.tsm import TendonSheathPlant
 from endoservo.scene import EndoscopeRenderer, SceneConfig
@@ -167,6 +169,23 @@ def rmse_reduction(rows: Sequence[dict[str, Any]], compensator: str = "vision-pi
     return out
 
 
+def _trial_task(
+    estimator: Any,
+    plant_config: PlantConfig,
+    bend: float,
+    cfg: ClosedLoopConfig,
+    trajectory: SineTrajectory,
+    background: str | Path,
+    trial: int,
+    *,
+    emit: Callable[[Any], None] | None,
+) -> ClosedLoopResult:
+    """One Table II trial (a :func:`~endoservo.parallel.run_tasks` task)."""
+    return run_trial(
+        plant_config, bend, cfg, trajectory, estimator=estimator, background=background, trial=trial
+    )
+
+
 def run_table2(
     plant_config: PlantConfig,
     bends_deg: Sequence[float],
@@ -178,32 +197,51 @@ def run_table2(
     estimator: Any = None,
     background: str | Path = "colon",
     on_trial: Callable[[str], None] | None = None,
+    jobs: int = 1,
 ) -> Table2Result:
-    """Run every (bend, compensator, trial) cell; see the module docstring."""
-    trial_rows: list[dict[str, Any]] = []
-    examples: dict[tuple[float, str], ClosedLoopResult] = {}
+    """Run every (bend, compensator, trial) cell; see the module docstring.
+
+    ``on_trial`` is called with each trial's label as it finishes. With ``jobs > 1`` the
+    trials run in that many spawned processes (:func:`~endoservo.parallel.run_tasks`,
+    one torch thread each: a one-frame forward pass gives the same features on any
+    number of threads). Each trial is self-contained (its own plant, renderer and camera
+    noise, seeded by its index), so the rows do not depend on ``jobs``; only the measured
+    latency does.
+    """
+    check_int("jobs", jobs, 1)
+    cells: list[tuple[float, str, int, ClosedLoopConfig]] = []
     for bend in bends_deg:
         for comp in compensators:
             cfg = dataclasses.replace(base, compensator=comp, observe_vision=False)
-            needs_camera = comp in VISION_COMPENSATORS
-            runs = trials if needs_camera else 1
-            for k in range(runs):
-                if on_trial is not None:
-                    on_trial(f"{comp} at {bend:g}°, trial {k + 1}/{runs}")
-                res = run_trial(
-                    plant_config,
-                    bend,
-                    dataclasses.replace(cfg, seed=k),
-                    trajectory,
-                    estimator=estimator,
-                    background=background,
-                    trial=k,
-                )
-                mask = sine_evaluation_mask(res.t_s, trajectory)
-                rows = closed_loop_metrics(res, mask)
-                for copy in range(1 if needs_camera else trials):
-                    for r in rows:
-                        trial = k if needs_camera else copy
-                        trial_rows.append({"sheath_deg": float(bend), "trial": trial, **r})
-                examples.setdefault((float(bend), comp), res)
-    return Table2Result(trial_rows, aggregate(trial_rows), examples)
+            runs = trials if comp in VISION_COMPENSATORS else 1
+            cells += [(float(bend), comp, k, dataclasses.replace(cfg, seed=k)) for k in range(runs)]
+    # Only the metrics of a trial are kept, and its time series when it is its cell's
+    # first trial (the example the figures draw).
+    cell_rows: list[list[dict[str, Any]]] = [[] for _ in cells]
+    examples: dict[tuple[float, str], ClosedLoopResult] = {}
+
+    def record(i: int, res: ClosedLoopResult) -> None:
+        bend, comp, k, _ = cells[i]
+        cell_rows[i] = closed_loop_metrics(res, sine_evaluation_mask(res.t_s, trajectory))
+        if k == 0:
+            examples[(bend, comp)] = res
+        if on_trial is not None:
+            runs = trials if comp in VISION_COMPENSATORS else 1
+            on_trial(f"{comp} at {bend:g}°, trial {k + 1}/{runs}")
+
+    run_tasks(
+        _trial_task,
+        [(plant_config, bend, cfg, trajectory, background, k) for bend, _, k, cfg in cells],
+        context=estimator,
+        jobs=jobs,
+        worker_threads=1,
+        on_done=record,
+    )
+    trial_rows: list[dict[str, Any]] = []
+    for (bend, comp, k, _), rows in zip(cells, cell_rows, strict=True):
+        needs_camera = comp in VISION_COMPENSATORS
+        for copy in range(1 if needs_camera else trials):
+            for r in rows:
+                trial_rows.append({"sheath_deg": bend, "trial": k if needs_camera else copy, **r})
+    ordered = {key: examples[key] for key in dict.fromkeys((b, c) for b, c, _, _ in cells)}
+    return Table2Result(trial_rows, aggregate(trial_rows), ordered)
