@@ -133,8 +133,8 @@ def run_tasks(
     context
         What every call shares (the database, the estimator); sent to each worker once.
     jobs
-        1: every call runs here, in order. More: in that many spawned workers (at most
-        one per task), in any order.
+        1: every call runs here, in order (so does a single task). More: in that many
+        spawned workers (at most one per task), in any order.
     worker_threads
         torch threads of each worker (0: torch's default); this process keeps its own.
     on_event
@@ -150,7 +150,7 @@ def run_tasks(
         ones not started are cancelled).
     """
     done_cb = on_done or (lambda i, result: None)
-    if jobs <= 1:
+    if jobs <= 1 or len(tasks) <= 1:
         for i, task in enumerate(tasks):
             done_cb(i, fn(context, *task, emit=on_event))
         return

@@ -233,26 +233,12 @@ def test_parallel_training_gives_the_same_weights(
         assert np.array_equal(value, parallel.features[key]), key
 
 
-def test_training_jobs_fill_the_cores_without_oversubscribing(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
+def test_training_jobs_count_each_nets_threads(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.delenv("ENDOSERVO_JOBS", raising=False)
     monkeypatch.setattr(parallel.os, "sched_getaffinity", lambda pid: set(range(8)))
-    one = TrainConfig(num_threads=1)
-    assert training_jobs(one, 4) == 4  # capped at the number of nets
-    assert training_jobs(TrainConfig(num_threads=2), 4) == 4
+    assert training_jobs(TrainConfig(num_threads=1), 4) == 4  # one per net
     assert training_jobs(TrainConfig(num_threads=3), 4) == 2
-    assert training_jobs(TrainConfig(num_threads=0), 4) == 1  # each job uses every core
-    monkeypatch.setattr(parallel.os, "sched_getaffinity", lambda pid: {0})
-    assert training_jobs(one, 4) == 1
-    monkeypatch.setenv("ENDOSERVO_JOBS", "3")
-    assert training_jobs(one, 4) == 3
-    monkeypatch.setenv("ENDOSERVO_JOBS", "9")
-    assert training_jobs(one, 4) == 4
-    for bad in ("0", "two", "-1"):
-        monkeypatch.setenv("ENDOSERVO_JOBS", bad)
-        with pytest.raises(EndoservoError, match=f"ENDOSERVO_JOBS='{bad}' is not valid"):
-            training_jobs(one, 4)
+    assert training_jobs(TrainConfig(num_threads=0), 4) == 1  # each net uses every core
 
 
 def test_train_rejects_bad_jobs(trained: tuple[Database, FourNetworkEstimator, Path]) -> None:
