@@ -118,7 +118,7 @@ def _presets() -> dict[str, PosePreset]:
         model=SiameseConfig(
             input_size=64, filters=(16, 32, 64, 64, 128), fc_sizes=(128,), feature_dim=64
         ),
-        train=TrainConfig(lr=1e-3, epochs=12, l2_alpha=1e-4, num_threads=1),
+        train=TrainConfig(lr=1e-3, epochs=5, l2_alpha=1e-4, num_threads=1),
         eval_duration_s=20.0,
     )
     paper = PosePreset(
