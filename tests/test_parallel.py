@@ -58,3 +58,18 @@ def test_worker_count_fills_the_cores_without_oversubscribing(
         monkeypatch.setenv("ENDOSERVO_JOBS", bad)
         with pytest.raises(EndoservoError, match=f"ENDOSERVO_JOBS='{bad}' is not valid"):
             worker_count(1, 4)
+
+
+def test_a_bad_jobs_variable_fails_before_any_work(tmp_path, monkeypatch) -> None:
+    """`run` checks $ENDOSERVO_JOBS first: here before it would find that the model
+    directory it is pointed at has no model."""
+    from typer.testing import CliRunner
+
+    from endoservo.cli import app
+
+    monkeypatch.setenv("ENDOSERVO_JOBS", "many")
+    for args in (["run", "--preset", "quick", "--out", str(tmp_path / "run")],
+                 ["evaluate", "pose", "--model", str(tmp_path / "none")]):  # fmt: skip
+        with pytest.raises(EndoservoError, match="ENDOSERVO_JOBS='many' is not valid"):
+            CliRunner().invoke(app, args, catch_exceptions=False)
+    assert not (tmp_path / "run").exists()

@@ -38,6 +38,28 @@ def available_cores() -> int:
     return max(1, os.cpu_count() or 1)  # pragma: no cover - macOS, Windows
 
 
+def jobs_from_env() -> int | None:
+    """``$ENDOSERVO_JOBS`` as an integer, None when it is unset or empty.
+
+    Commands call it first, so that a bad value fails before any work.
+
+    Raises
+    ------
+    EndoservoError
+        If it is set to anything but an integer >= 1.
+    """
+    text = os.environ.get(JOBS_ENV, "").strip()
+    if not text:
+        return None
+    try:
+        jobs = int(text)
+    except ValueError:
+        jobs = 0
+    if jobs < 1:
+        raise EndoservoError(f"{JOBS_ENV}={text!r} is not valid; valid: an integer >= 1")
+    return jobs
+
+
 def worker_count(threads_per_task: int, n_tasks: int) -> int:
     """How many tasks to run at once: ``$ENDOSERVO_JOBS``, else as many as the cores
     hold without oversubscribing them.
@@ -61,14 +83,8 @@ def worker_count(threads_per_task: int, n_tasks: int) -> int:
         If ``$ENDOSERVO_JOBS`` is not an integer >= 1.
     """
     n = max(1, int(n_tasks))
-    text = os.environ.get(JOBS_ENV, "").strip()
-    if text:
-        try:
-            jobs = int(text)
-        except ValueError:
-            jobs = 0
-        if jobs < 1:
-            raise EndoservoError(f"{JOBS_ENV}={text!r} is not valid; valid: an integer >= 1")
+    jobs = jobs_from_env()
+    if jobs is not None:
         return min(jobs, n)
     cores = available_cores()
     per_task = threads_per_task if threads_per_task > 0 else cores

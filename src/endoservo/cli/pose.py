@@ -47,7 +47,9 @@ def load_estimator(model: Path | None, preset: str, subgrid: bool = True):
     sub-grid refinement on or off."""
     from endoservo.estimation import FourNetworkEstimator
     from endoservo.experiments.presets import ensure_model, get_preset
+    from endoservo.parallel import jobs_from_env
 
+    jobs_from_env()  # a bad $ENDOSERVO_JOBS fails before the model is loaded or trained
     if model is not None:
         est = FourNetworkEstimator.load(model)
         console.print(f"model: {model}")

@@ -25,7 +25,7 @@ import typer
 from endoservo import __version__
 from endoservo.errors import check_choice
 from endoservo.io import ensure_output_dir, write_json_atomic, write_text_atomic
-from endoservo.parallel import worker_count
+from endoservo.parallel import jobs_from_env, worker_count
 from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile
 
 from ._common import LoopConfigOpt, console, loop_config, rows_table
@@ -90,6 +90,7 @@ def run(
     from .pose import run_pose_evaluation
 
     check_choice("preset", preset, PRESETS)
+    jobs_from_env()  # a bad $ENDOSERVO_JOBS fails now, not after the model is loaded
     ensure_output_dir(out)
     start = time.perf_counter()
     pose_preset = get_preset(preset)
