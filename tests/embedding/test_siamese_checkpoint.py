@@ -179,3 +179,36 @@ def test_optimizer_state_packs_and_unpacks_exactly() -> None:
     for pid, entry in state["state"].items():
         for key, value in entry.items():
             assert torch.equal(restored["state"][pid][key], value), (pid, key)
+
+
+def test_saving_identical_tensors_gives_identical_bytes(tmp_path: Path) -> None:
+    # safetensors orders its metadata from a hash map; save_tensors sorts it, so the
+    # file (and the weights_sha256 in model.json) depend on the content alone.
+    from safetensors import safe_open
+
+    tensors = {"b": torch.arange(5.0), "a": torch.ones(2, 3), "c": torch.zeros(1)}
+    header = {k: str(i) for i, k in enumerate("zyxwvutsrq")}
+    shas, blobs = set(), set()
+    for i in range(6):
+        path = tmp_path / f"t{i}.safetensors"
+        shas.add(save_tensors(path, tensors, header))
+        blobs.add(path.read_bytes())
+    assert len(shas) == 1 and len(blobs) == 1
+    data = blobs.pop()
+    n = int.from_bytes(data[:8], "little")
+    assert n % 8 == 0
+    assert list(json.loads(data[8 : 8 + n])["__metadata__"]) == sorted(header)
+    with safe_open(str(tmp_path / "t0.safetensors"), framework="pt") as f:
+        assert f.metadata() == header
+        for name, value in tensors.items():
+            assert torch.equal(f.get_tensor(name), value)
+
+
+def test_saving_one_model_twice_gives_one_weights_hash(tmp_path: Path) -> None:
+    torch.manual_seed(4)
+    model = SiameseNet(SMALL)
+    shas = set()
+    for i in range(4):
+        save_model(tmp_path / f"m{i}", model, SMALL, META)
+        shas.add(json.loads((tmp_path / f"m{i}" / "model.json").read_text())["weights_sha256"])
+    assert len(shas) == 1

@@ -66,11 +66,29 @@ def save_tensors(path: Path, tensors: dict[str, torch.Tensor], header: dict[str,
     header
         String metadata stored in the safetensors header.
     """
-    data = st_save(
-        {k: v.detach().to("cpu").contiguous() for k, v in tensors.items()}, metadata=header
+    data = _canonical_header(
+        st_save({k: v.detach().to("cpu").contiguous() for k, v in tensors.items()}, metadata=header)
     )
     write_bytes_atomic(path, data)
     return hashlib.sha256(data).hexdigest()
+
+
+def _canonical_header(data: bytes) -> bytes:
+    """The same safetensors file with its ``__metadata__`` keys in sorted order.
+
+    safetensors writes the metadata from a hash map, so the key order, and with it the
+    file's bytes and SHA-256, vary between saves of identical tensors and metadata. The
+    header is re-serialised compactly (as safetensors writes it) and padded with spaces to
+    a multiple of 8 bytes; the tensor data and its offsets are untouched.
+    """
+    n = int.from_bytes(data[:8], "little")
+    header = json.loads(data[8 : 8 + n])
+    meta = header.pop("__metadata__", None)
+    ordered = {} if meta is None else {"__metadata__": dict(sorted(meta.items()))}
+    ordered.update(header)
+    text = json.dumps(ordered, separators=(",", ":"), ensure_ascii=False).encode("utf-8")
+    text += b" " * (-len(text) % 8)
+    return len(text).to_bytes(8, "little") + text + data[8 + n :]
 
 
 def load_tensors(path: Path, sha256: str | None = None) -> dict[str, torch.Tensor]:
