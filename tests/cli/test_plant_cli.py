@@ -103,3 +103,22 @@ def test_user_errors_are_one_line_not_tracebacks(args, match):
     assert proc.returncode == 2
     assert match in proc.stderr.replace("\n", " ")
     assert "Traceback" not in proc.stderr
+
+
+def test_narrow_tables_fold_long_column_names_instead_of_cutting_them():
+    from rich.console import Console
+
+    from endoservo.cli._common import rows_table
+
+    columns = ["joint", "hysteresis_size_deg", "rmse_deg", "estimation_rmse_deg"]
+    rows = [{"joint": 1, "hysteresis_size_deg": 26.5412, "rmse_deg": 10.46}]
+    console = Console(width=48, record=True)
+    console.print(rows_table("t", rows, columns))
+    text = console.export_text()
+    assert "…" not in text
+    assert "26.54" in text and "10.46" in text
+    # every header is complete once its folded pieces are joined
+    header = [line for line in text.splitlines() if line.startswith("┃")]
+    cells = [[c.strip() for c in line.strip("┃").split("┃")] for line in header]
+    joined = ["".join(parts) for parts in zip(*cells, strict=True)]
+    assert joined == columns

@@ -78,7 +78,7 @@ def rows_table(title: str, rows: Sequence[dict[str, Any]], columns: Sequence[str
     """Build a Rich table from dict rows; floats are shown with 2 decimals."""
     table = Table(title=title)
     for col in columns:
-        table.add_column(col, justify="right")
+        table.add_column(col, justify="right", overflow="fold")
     for row in rows:
         cells = []
         for col in columns:
