@@ -6,8 +6,10 @@ bad input never surfaces as a traceback from deep inside NumPy, MuJoCo or torch.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable
+from typing import Any
 
 
 class EndoservoError(ValueError):
@@ -69,3 +71,17 @@ def check_choice(name: str, value: str, choices: Iterable[str]) -> str:
     if value not in options:
         raise EndoservoError(f"{name}={value!r} is unknown; valid: {', '.join(options)}")
     return value
+
+
+def check_fields(where: str, data: Any, cls: type) -> dict[str, Any]:
+    """Return ``data`` if it is a dict whose keys are all fields of dataclass ``cls``.
+
+    ``where`` names the object in the message (``"plant config 'motor'"``).
+    """
+    if not isinstance(data, dict):
+        raise EndoservoError(f"{where} must be a JSON object, got {type(data).__name__}")
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(data) - set(names))
+    if unknown:
+        raise EndoservoError(f"{where} has unknown keys {unknown}; valid: {', '.join(names)}")
+    return data

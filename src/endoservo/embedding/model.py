@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from endoservo.errors import EndoservoError, check_int, check_range
+from endoservo.errors import EndoservoError, check_fields, check_int, check_range
 
 __all__ = [
     "Branch",
@@ -125,15 +125,7 @@ class SiameseConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> SiameseConfig:
         """Inverse of :meth:`to_dict`; unknown keys are refused."""
-        if not isinstance(data, dict):
-            raise EndoservoError(f"model config is a {type(data).__name__}; expected a dict")
-        known = set(cls.__dataclass_fields__)
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise EndoservoError(
-                f"model config has unknown keys {unknown}; valid: {', '.join(sorted(known))}"
-            )
-        return cls(**data)
+        return cls(**check_fields("model config", data, cls))
 
 
 def layer_specs(config: SiameseConfig) -> list[dict[str, Any]]:

@@ -50,7 +50,7 @@ from endoservo.control import (
     VisionPID,
     make_schedule,
 )
-from endoservo.errors import EndoservoError, check_choice, check_int, check_range
+from endoservo.errors import EndoservoError, check_choice, check_fields, check_int, check_range
 from endoservo.experiments.metrics import (
     check_evaluated_mask,
     hysteresis_size_deg,
@@ -208,15 +208,8 @@ def _config_from_dict(cls: type, data: object, key_path: str, base: Any) -> Any:
     ``key_path`` is where ``data`` sits in the file (``"pid.joint_limits"``; ``""`` at the
     top), for the messages.
     """
-    label = key_path or "the loop config"
-    if not isinstance(data, dict):
-        raise EndoservoError(f"{label} must be a JSON object, got {type(data).__name__}")
-    names = [f.name for f in dataclasses.fields(cls)]
-    unknown = sorted(set(data) - set(names))
-    if unknown:
-        raise EndoservoError(f"{label} has unknown keys {unknown}; valid: {', '.join(names)}")
     values: dict[str, Any] = {}
-    for key, value in data.items():
+    for key, value in check_fields(key_path or "the loop config", data, cls).items():
         sub = f"{key_path}.{key}" if key_path else key
         if value is not None and key == "joint_limits":
             value = _config_from_dict(JointLimits, value, sub, JointLimits())

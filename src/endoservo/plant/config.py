@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from endoservo.errors import EndoservoError, check_int, check_positive, check_range
+from endoservo.errors import EndoservoError, check_fields, check_int, check_positive, check_range
 from endoservo.kinematics import KinematicsConfig
 
 #: The largest extra sheath bend accepted (deg): two full loops.
@@ -194,13 +194,7 @@ def config_to_dict(config: Any) -> dict[str, Any]:
 
 
 def _build(cls: type, data: Any, where: str) -> Any:
-    if not isinstance(data, dict):
-        raise EndoservoError(f"{where} must be a JSON object, got {type(data).__name__}")
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise EndoservoError(f"{where} has unknown keys {unknown}; valid: {sorted(names)}")
-    return cls(**data)
+    return cls(**check_fields(where, data, cls))
 
 
 def plant_config_from_dict(data: dict[str, Any]) -> PlantConfig:
