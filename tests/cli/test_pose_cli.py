@@ -311,6 +311,24 @@ def test_bench_loop_uses_the_loop_config(cache, tmp_path):
 @pytest.mark.parametrize(
     ("extra", "match"),
     [
+        (["--duration-s", "0"], r"duration_s=0.0 s is out of range; valid: 0.01 s to 3600 s"),
+        (["--duration-s", "nan"], r"duration_s=nan is not finite"),
+        (["--loop-config", "FILE"], "is corrupted: the loop config is not valid JSON"),
+    ],
+)
+def test_bench_loop_bad_input_fails_before_the_model_is_loaded(tmp_path, extra, match):
+    (tmp_path / "FILE").write_text("not JSON")
+    args = [a.replace("FILE", str(tmp_path / "FILE")) for a in extra]
+    with pytest.raises(EndoservoError, match=match):
+        runner.invoke(
+            app, ["bench", "loop", "--model", str(tmp_path / "no-model"), *args],
+            catch_exceptions=False,
+        )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("extra", "match"),
+    [
         (["--loop-config", "FILE"], "is corrupted: the loop config is not valid JSON"),
         (["--loop-config", "LOOP3"], "pid is set for 3 joint.* but the plant has 2"),
         (["--background", "BAD"], "could not be read as an image"),

@@ -75,17 +75,20 @@ def bench_loop(
     """Real-time factor of a vision-pid trial, rendering and estimation included (target >= 5)."""
     import torch
 
-    from endoservo.control.bench import run_loop_benchmark
+    from endoservo.control.bench import DURATION_RANGE_S, run_loop_benchmark
+    from endoservo.errors import check_range
     from endoservo.experiments.sensors import SimulatedCamera
     from endoservo.plant.profiles import load_profile
     from endoservo.plant.tsm import TendonSheathPlant
     from endoservo.scene import EndoscopeRenderer, SceneConfig
 
+    # Bad input fails before the model is loaded (or trained).
+    check_range("duration_s", duration_s, *DURATION_RANGE_S, " s")
+    plant = TendonSheathPlant(load_profile("paper").plant, 180.0)
+    config = loop_config(loop_config_path, plant.n_joints)
     # The loop uses every core torch is given, as `endoservo run` and `experiment` do:
     # the estimate is on the critical path of each frame (the next frame needs its f).
     est, _ = pose.load_estimator(model, preset)
-    plant = TendonSheathPlant(load_profile("paper").plant, 180.0)
-    config = loop_config(loop_config_path, plant.n_joints)
     renderer = EndoscopeRenderer(SceneConfig(), background="colon", seed=0)
     figures = run_loop_benchmark(
         plant,

@@ -18,6 +18,9 @@ import numpy as np
 from endoservo.errors import check_range
 from endoservo.experiments.trajectories import SineTrajectory
 
+#: Accepted simulated durations of a loop benchmark (s).
+DURATION_RANGE_S: tuple[float, float] = (0.01, 3600.0)
+
 
 class _TimedPlant:
     """Forwards to a plant, accumulating the wall time of its ``step`` and ``simulate`` calls."""
@@ -92,7 +95,7 @@ def run_loop_benchmark(
     from endoservo.experiments.closed_loop import ClosedLoopConfig, run_closed_loop
     from endoservo.experiments.trajectories import reference_sine
 
-    dur = check_range("duration_s", duration_s, 0.01, 3600.0, " s")
+    dur = check_range("duration_s", duration_s, *DURATION_RANGE_S, " s")
     if config is None:
         name = "vision-pid" if camera is not None and estimator is not None else "none"
         config = ClosedLoopConfig(compensator=name)
