@@ -53,16 +53,21 @@ def table2_lines(rows: Sequence[dict[str, Any]], reductions: Sequence[dict[str, 
                 )
     lines = _table(header, out)
     if reductions:
-        red = {(r["sheath_deg"], r["joint"]): r["rmse_reduction"] for r in reductions}
+        # rows of results.json written before the compensator key existed are vision-pid's
+        red = {
+            (r.get("compensator", "vision-pid"), r["sheath_deg"], r["joint"]): r["rmse_reduction"]
+            for r in reductions
+        }
         lines += _table(
             ["", *[f"{b:g}° θ{j}" for b in bends for j in (1, 2)]],
             [
-                ["RMSE reduction, vision-pid vs none"]
+                [f"RMSE reduction, {comp} vs none"]
                 + [
-                    f"{100 * red[(b, j)]:.1f} %" if (b, j) in red else "–"
+                    f"{100 * red[(comp, b, j)]:.1f} %" if (comp, b, j) in red else "–"
                     for b in bends
                     for j in (1, 2)
                 ]
+                for comp in dict.fromkeys(c for c, _, _ in red)
             ],
         )
     return lines

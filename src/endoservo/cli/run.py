@@ -42,7 +42,15 @@ LOOP = {
     },
     "paper": {"bends": (0.0, 90.0, 180.0, 270.0), "trials": 7, "periods": 7, "background": "colon"},
 }
-COMPENSATOR_ORDER = ("none", "vision-pid", "encoder-pid-30hz", "encoder-pid-1khz", "model-ff")
+#: Table II's rows: the paper's two, the bounds and baseline, then ours beyond the paper.
+COMPENSATOR_ORDER = (
+    "none",
+    "vision-pid",
+    "encoder-pid-30hz",
+    "encoder-pid-1khz",
+    "model-ff",
+    "vision-pid-ff",
+)
 
 
 def source_hash() -> str:

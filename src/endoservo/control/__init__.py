@@ -16,8 +16,12 @@ Public API
     Eq. 7-9 (used with vision at 30 Hz, and with the encoder at 30 Hz or 1 kHz).
 :class:`NoCompensation`, :class:`ModelFeedForward` (+ :func:`fit_backlash`)
     The baselines.
+:class:`AdaptiveFeedForwardPID`, :class:`AdaptiveFeedForwardConfig`
+    Beyond the paper: the vision PID plus a backlash inverse identified online from the
+    PID's own correction (``vision-pid-ff``).
 """
 
+from endoservo.control.adaptive import AdaptiveFeedForwardConfig, AdaptiveFeedForwardPID
 from endoservo.control.compensator import (
     ANTI_WINDUP,
     HARD_LIMIT_DEG,
@@ -41,6 +45,8 @@ __all__ = [
     "ANTI_WINDUP",
     "HARD_LIMIT_DEG",
     "RATE_TOLERANCE",
+    "AdaptiveFeedForwardConfig",
+    "AdaptiveFeedForwardPID",
     "BacklashModel",
     "Compensator",
     "FeedForwardConfig",

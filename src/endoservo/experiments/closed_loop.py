@@ -40,6 +40,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from endoservo.control import (
+    AdaptiveFeedForwardConfig,
+    AdaptiveFeedForwardPID,
     Compensator,
     FeedForwardConfig,
     JointLimits,
@@ -72,9 +74,16 @@ from endoservo.plant.tsm import Plant, PlantReading
 FloatArray = NDArray[np.float64]
 
 #: Compensators a run can use; see :func:`build_compensator`.
-COMPENSATORS = ("none", "vision-pid", "encoder-pid-30hz", "encoder-pid-1khz", "model-ff")
+COMPENSATORS = (
+    "none",
+    "vision-pid",
+    "encoder-pid-30hz",
+    "encoder-pid-1khz",
+    "model-ff",
+    "vision-pid-ff",
+)
 #: Compensators that measure the vision estimate / the encoder.
-VISION_COMPENSATORS = ("vision-pid",)
+VISION_COMPENSATORS = ("vision-pid", "vision-pid-ff")
 ENCODER_COMPENSATORS = ("encoder-pid-30hz", "encoder-pid-1khz")
 #: Gains of the encoder-pid-1khz bound: a grid search on the ``paper`` plant (reference
 #: sine, bends 0/90/180/270, exact encoder at 1 kHz) over Kp ∈ {3, 10, 20}, Ki ∈ {20, 40,
@@ -101,6 +110,9 @@ class ClosedLoopConfig:
         for its own rate: the 30 Hz gains leave most of what a 1 kHz loop can do unused.
     feedforward
         Identification and smoothing of model-ff.
+    adaptive_ff
+        The online-identified feed-forward of vision-pid-ff (beyond the paper), which uses
+        ``pid`` for its PID part.
     control_rate_hz, vision_rate_hz
         Rates (Hz); the control rate must match the plant's dt.
     latency_s
@@ -121,6 +133,7 @@ class ClosedLoopConfig:
     encoder_pid: PIDConfig | None = None
     encoder_pid_1khz: PIDConfig = field(default_factory=lambda: ENCODER_1KHZ_PID)
     feedforward: FeedForwardConfig = field(default_factory=FeedForwardConfig)
+    adaptive_ff: AdaptiveFeedForwardConfig = field(default_factory=AdaptiveFeedForwardConfig)
     control_rate_hz: float = 1000.0
     vision_rate_hz: float = 30.0
     latency_s: float | None = 0.010
@@ -139,6 +152,10 @@ class ClosedLoopConfig:
             raise EndoservoError(f"encoder_pid_1khz={self.encoder_pid_1khz!r} is not a PIDConfig")
         if not isinstance(self.feedforward, FeedForwardConfig):
             raise EndoservoError(f"feedforward={self.feedforward!r} is not a FeedForwardConfig")
+        if not isinstance(self.adaptive_ff, AdaptiveFeedForwardConfig):
+            raise EndoservoError(
+                f"adaptive_ff={self.adaptive_ff!r} is not an AdaptiveFeedForwardConfig"
+            )
         if not isinstance(self.observe_vision, bool):
             raise EndoservoError(
                 f"observe_vision={self.observe_vision!r} is not a bool; valid: true or false"
@@ -199,6 +216,7 @@ _NESTED_CONFIGS: dict[str, type] = {
     "encoder_pid": PIDConfig,
     "encoder_pid_1khz": PIDConfig,
     "feedforward": FeedForwardConfig,
+    "adaptive_ff": AdaptiveFeedForwardConfig,
 }
 
 
@@ -300,6 +318,8 @@ def build_compensator(
             f"the PID gains have {pid.n_joints} joints but the plant has {n_joints}; "
             "valid: one gain per joint"
         )
+    if name == "vision-pid-ff":
+        return AdaptiveFeedForwardPID(pid, config.schedule(), config.adaptive_ff)
     return VisionPID(pid, config.schedule())
 
 

@@ -150,22 +150,26 @@ def aggregate(trial_rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def rmse_reduction(rows: Sequence[dict[str, Any]], compensator: str = "vision-pid") -> list[dict]:
-    """Per (bend, joint): 1 − RMSE(compensator) / RMSE(none), as a fraction."""
+def rmse_reduction(
+    rows: Sequence[dict[str, Any]], compensators: Sequence[str] = VISION_COMPENSATORS
+) -> list[dict]:
+    """Per compensator, bend and joint: 1 − RMSE(compensator) / RMSE(none), as a fraction."""
     base = {
         (r["sheath_deg"], r["joint"]): r["rmse_deg"] for r in rows if r["compensator"] == "none"
     }
     out = []
-    for r in rows:
-        key = (r["sheath_deg"], r["joint"])
-        if r["compensator"] == compensator and key in base and base[key] > 0:
-            out.append(
-                {
-                    "sheath_deg": key[0],
-                    "joint": key[1],
-                    "rmse_reduction": 1.0 - r["rmse_deg"] / base[key],
-                }
-            )
+    for comp in compensators:
+        for r in rows:
+            key = (r["sheath_deg"], r["joint"])
+            if r["compensator"] == comp and key in base and base[key] > 0:
+                out.append(
+                    {
+                        "compensator": comp,
+                        "sheath_deg": key[0],
+                        "joint": key[1],
+                        "rmse_reduction": 1.0 - r["rmse_deg"] / base[key],
+                    }
+                )
     return out
 
 

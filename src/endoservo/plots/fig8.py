@@ -21,6 +21,7 @@ COLOURS = {
     "encoder-pid-1khz": "tab:green",
     "encoder-pid-30hz": "tab:olive",
     "model-ff": "tab:purple",
+    "vision-pid-ff": "tab:orange",
 }
 
 
@@ -29,7 +30,7 @@ def plot_fig8(
     bends_deg: Sequence[float],
     trajectory: SineTrajectory,
     path: Path,
-    compensators: Sequence[str] = ("none", "vision-pid"),
+    compensators: Sequence[str] = ("none", "vision-pid", "vision-pid-ff"),
 ) -> Path:
     """One column per bend, one row per joint: θ against θ_d for each compensator."""
     fig, axes = plt.subplots(2, len(bends_deg), figsize=(3.6 * len(bends_deg), 7.0), squeeze=False)

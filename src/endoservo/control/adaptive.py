@@ -1,0 +1,228 @@
+"""The vision PID plus a feed-forward from an online-identified backlash (beyond the paper).
+
+Why. The paper's PID (Eq. 7-9) learns the dead zone of each branch through its
+integrator. After every reversal of θ_d the error must build up before f swings across
+the dead zone, and at large bends the dead zone's half-width exceeds the clamp on f: for
+θ2 at 270° on the ``paper`` plant the PID needs about 18°, and f sits on its ±15° limit
+for three quarters of the trial. That is what leaves θ2's hysteresis at 270° near 17°.
+
+What. This compensator (``vision-pid-ff``) adds the inverse of a backlash of half-width
+ε̂ per joint to the paper's law::
+
+    θ_c = θ_d + clip(f + ε̂·σ(θ̇_d), −limit, +limit),   σ(v) = tanh(v / v_s),
+
+where f is the unchanged multi-rate PID of :class:`~endoservo.control.VisionPID` (its
+gains, its clamp, its schedule) and θ̇_d is the backward difference of θ_d at the control
+rate. ε̂ is identified online from the PID's own correction: at each accepted estimate
+
+    ε̂ ← clip(ε̂ + γ·h·f·σ, 0, ε_max)
+
+with h the time since the last accepted estimate (at most one frame period). While a joint
+moves, σ ≈ ±1: ε̂ grows while the PID still has to push in the direction of motion
+(f·σ > 0) and shrinks while it pushes back, so it settles where the PID's mean
+correction on each branch is zero, that is where the feed-forward carries the branch
+offset. There is no identification run and no model of the bend: the vision estimate that
+drives the PID identifies the feed-forward too, at whatever bend the sheath has. This is
+the "feed-forward from an online-identified hysteresis model" of the project's design
+notes, and the opposite of ``model-ff``, which is identified once at 0°.
+
+The smooth sign begins the swing across the dead zone while the master decelerates
+(|θ̇_d| < v_s), before the reversal, so the motors start crossing it early instead of
+waiting for the error; the PID corrects whatever the backlash model misses.
+
+Safety. f keeps its own clamp; the total correction is clamped to ±``limit_deg``;
+ε̂ stays in [0, ``max_half_width_deg``]. A non-finite θ_d joint takes σ = 0 (no
+feed-forward, no adaptation) and its last finite command; a rejected estimate adapts
+nothing; so no NaN reaches ε̂ or the motors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from endoservo.control.compensator import (
+    HARD_LIMIT_DEG,
+    MultiRateSchedule,
+    PIDConfig,
+    VisionPID,
+    clamp_command,
+)
+from endoservo.errors import EndoservoError, check_range
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, kw_only=True)
+class AdaptiveFeedForwardConfig:
+    """The online-identified backlash feed-forward of ``vision-pid-ff`` (same for all joints).
+
+    Attributes
+    ----------
+    adaptation_rate_per_s
+        γ (1/s): how fast ε̂ follows the PID's mean correction; 0 freezes ε̂ at its
+        initial value.
+    velocity_scale_deg_s
+        v_s of the smooth sign tanh(θ̇_d / v_s), deg/s: the feed-forward switches while
+        |θ̇_d| < v_s, around each reversal.
+    max_half_width_deg
+        Upper bound of ε̂ (deg).
+    initial_half_width_deg
+        ε̂ after a reset (deg); 0 learns it from scratch.
+    limit_deg
+        The clamp on the total correction |f + ε̂·σ| (deg); f keeps its own clamp too.
+
+    Notes
+    -----
+    The defaults (γ = 1/s, v_s = 20°/s) came from a coarse search with the 30 Hz encoder
+    in place of vision on the ``paper`` plant, reference sine, bends 0/90/180/270, over
+    γ ∈ {0.25, 0.5, 1, 2} and v_s ∈ {2, 5, 10, 20, 30, 40}, with the vision PID's gains
+    unchanged: a small v_s switches too abruptly at the reversal and overshoots at
+    small bends; a large one under-compensates mid-stroke.
+    """
+
+    adaptation_rate_per_s: float = 1.0
+    velocity_scale_deg_s: float = 20.0
+    max_half_width_deg: float = 25.0
+    initial_half_width_deg: float = 0.0
+    limit_deg: float = 40.0
+
+    def __post_init__(self) -> None:
+        check_range("adaptation_rate_per_s", self.adaptation_rate_per_s, 0.0, 100.0, " /s")
+        check_range("velocity_scale_deg_s", self.velocity_scale_deg_s, 0.01, 1000.0, " deg/s")
+        check_range("max_half_width_deg", self.max_half_width_deg, 0.0, HARD_LIMIT_DEG, " deg")
+        check_range(
+            "initial_half_width_deg",
+            self.initial_half_width_deg,
+            0.0,
+            self.max_half_width_deg,
+            " deg (at most max_half_width_deg)",
+        )
+        check_range("limit_deg", self.limit_deg, 0.0, 2 * HARD_LIMIT_DEG, " deg")
+
+
+class AdaptiveFeedForwardPID:
+    """``vision-pid-ff``: the paper's multi-rate PID plus an adaptive backlash inverse.
+
+    See the module docstring for the law. It is a
+    :class:`~endoservo.control.compensator.Compensator`, fed by the same measurements
+    (and at the same schedule) as :class:`~endoservo.control.VisionPID`.
+
+    Parameters
+    ----------
+    pid
+        Gains and clamps of the PID part (and the joint limits of the command).
+    schedule
+        The multi-rate schedule.
+    config
+        The feed-forward; default :class:`AdaptiveFeedForwardConfig`.
+    """
+
+    def __init__(
+        self,
+        pid: PIDConfig,
+        schedule: MultiRateSchedule,
+        config: AdaptiveFeedForwardConfig | None = None,
+    ) -> None:
+        self.config = config if config is not None else AdaptiveFeedForwardConfig()
+        if not isinstance(self.config, AdaptiveFeedForwardConfig):
+            raise EndoservoError(f"config={config!r} is not an AdaptiveFeedForwardConfig")
+        self.pid = VisionPID(pid, schedule)
+        n = pid.n_joints
+        limits = pid.command_limits()
+        self._lo, self._hi = np.array(limits.low_deg), np.array(limits.high_deg)
+        self._dt_s = schedule.dt_s
+        self._period_s = schedule.period_s
+        cfg = self.config
+        self._gamma = cfg.adaptation_rate_per_s
+        self._inv_vs_dt = 1.0 / (cfg.velocity_scale_deg_s * self._dt_s)
+        self._eps_max = cfg.max_half_width_deg
+        self._limit = cfg.limit_deg
+        self._eps = np.zeros(n)
+        self._sigma = np.zeros(n)
+        self._prev = np.zeros(n)
+        self._last_cmd = np.zeros(n)
+        self._total = np.zeros(n)
+        self._total_view = self._total.view()
+        self._total_view.flags.writeable = False
+        self.reset()
+
+    @property
+    def n_joints(self) -> int:
+        """Number of joints."""
+        return self.pid.n_joints
+
+    @property
+    def correction_deg(self) -> FloatArray:
+        """The total correction f + ε̂·σ of the last command (J,), deg (read-only view)."""
+        return self._total_view
+
+    @property
+    def pid_correction_deg(self) -> FloatArray:
+        """The PID's held correction f (J,), deg (read-only view)."""
+        return self.pid.correction_deg
+
+    @property
+    def half_width_deg(self) -> FloatArray:
+        """The identified backlash half-width ε̂ (J,), deg (a copy)."""
+        return self._eps.copy()
+
+    def reset(self) -> None:
+        """PID reset, ε̂ back to its initial value, master at rest at θ_d = 0."""
+        self.pid.reset()
+        self._eps[:] = self.config.initial_half_width_deg
+        self._sigma[:] = 0.0
+        self._prev[:] = 0.0
+        self._total[:] = 0.0
+        self._last_cmd[:] = np.clip(0.0, self._lo, self._hi)
+        self._last_update_tick: int | None = None
+
+    def update(
+        self,
+        tick: int,
+        theta_d_deg: FloatArray,
+        measurement_deg: FloatArray | None,
+        confidence: float,
+    ) -> bool:
+        """Update the PID (:meth:`VisionPID.update`), then ε̂ from its new f.
+
+        Returns
+        -------
+        bool
+            Whether the estimate was accepted; a rejected one changes neither f nor ε̂.
+        """
+        if not self.pid.update(tick, theta_d_deg, measurement_deg, confidence):
+            return False
+        last = self._last_update_tick
+        h = self._period_s if last is None else min((tick - last) * self._dt_s, self._period_s)
+        self._last_update_tick = tick
+        step = self._gamma * h * self.pid.correction_deg * self._sigma
+        np.clip(self._eps + step, 0.0, self._eps_max, out=self._eps)
+        return True
+
+    def command(
+        self, tick: int, theta_d_deg: FloatArray, out: FloatArray | None = None
+    ) -> FloatArray:
+        """θ_c = θ_d + clip(f + ε̂·σ(θ̇_d)), clamped to the joint limits (never NaN)."""
+        if out is None:
+            out = np.empty(self.n_joints)
+        d = np.asarray(theta_d_deg, dtype=np.float64)
+        finite = np.isfinite(d)
+        sigma = self._sigma
+        if finite.all():
+            np.subtract(d, self._prev, out=sigma)
+            sigma *= self._inv_vs_dt
+            np.tanh(sigma, out=sigma)
+            self._prev[:] = d
+        else:  # a NaN master joint: no feed-forward there, and its last finite θ_d kept
+            sigma[:] = np.where(finite, np.tanh((np.where(finite, d, 0.0) - self._prev)
+                                                * self._inv_vs_dt), 0.0)  # fmt: skip
+            self._prev[finite] = d[finite]
+        total = self._total
+        np.multiply(self._eps, sigma, out=total)
+        total += self.pid.correction_deg
+        np.clip(total, -self._limit, self._limit, out=total)
+        np.add(d, total, out=out)
+        return clamp_command(out, self._lo, self._hi, self._last_cmd)
