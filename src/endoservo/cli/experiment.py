@@ -30,7 +30,11 @@ TELEOP_DURATION_S = 35.0
 def experiment(
     sheath_deg: Annotated[float, typer.Option("--sheath-deg", help="Extra sheath bend, deg.")],
     compensator: Annotated[
-        str, typer.Option(help="none, vision-pid, encoder-pid-30hz, encoder-pid-1khz or model-ff.")
+        str,
+        typer.Option(
+            help="none, vision-pid, encoder-pid-30hz, encoder-pid-1khz, model-ff or "
+            "vision-pid-ff (beyond the paper)."
+        ),
     ],
     trajectory: Annotated[
         str, typer.Option(help="sine, teleop, or a CSV t_s,theta1_deg,theta2_deg.")
