@@ -101,6 +101,13 @@ def write_report(results: dict[str, Any], out_dir: Path) -> Path:
             f"Trials: {results.get('trials', '?')}.",
             "",
         ]
+        if any(r["compensator"] == "vision-pid-ff" for r in results["table2"]):
+            lines += [
+                "`vision-pid-ff` is beyond the paper: vision-pid plus a backlash inverse "
+                "whose half-width is identified online from the PID's own correction "
+                "(`endoservo.control.adaptive`).",
+                "",
+            ]
         lines += table2_lines(results["table2"], results.get("rmse_reduction", []))
     if "fig8" in fig:
         lines += ["## Fig. 8: hysteresis loops", "", f"![Fig. 8]({fig['fig8']})", ""]
