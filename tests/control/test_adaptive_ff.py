@@ -201,3 +201,17 @@ def test_the_loop_config_builds_it_with_its_settings() -> None:
     assert comp.pid.config == cfg.pid  # the PID part is vision-pid's
     with pytest.raises(EndoservoError, match=r"adaptive_ff has unknown keys \['gamma'\]"):
         closed_loop_config_from_dict({"adaptive_ff": {"gamma": 1}})
+
+
+def test_a_nan_master_joint_gets_no_feed_forward_and_its_last_command() -> None:
+    cfg = AdaptiveFeedForwardConfig(initial_half_width_deg=5.0)
+    c = AdaptiveFeedForwardPID(PIDConfig(), SCHEDULE, cfg)
+    first = c.command(0, np.array([1.0, 1.0])).copy()  # both moving up: σ = tanh(50)
+    assert first == pytest.approx([6.0, 6.0], abs=EXACT)
+    out = c.command(1, np.array([np.nan, 2.0]))
+    assert out[0] == first[0]  # the NaN joint keeps its last command
+    assert c.correction_deg[0] == 0.0  # no feed-forward there (f is still 0)
+    assert out[1] == pytest.approx(2.0 + 5.0 * math.tanh(50.0), abs=EXACT)
+    # the joint comes back: its velocity is taken from its last finite θ_d (1.0)
+    out = c.command(2, np.array([1.0, 3.0]))
+    assert out[0] == pytest.approx(1.0, abs=EXACT) and c.correction_deg[0] == 0.0

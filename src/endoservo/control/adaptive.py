@@ -3,8 +3,9 @@
 Why. The paper's PID (Eq. 7-9) learns the dead zone of each branch through its
 integrator. After every reversal of θ_d the error must build up before f swings across
 the dead zone, and at large bends the dead zone's half-width exceeds the clamp on f: for
-θ2 at 270° on the ``paper`` plant the PID needs about 18°, and f sits on its ±15° limit
-for three quarters of the trial. That is what leaves θ2's hysteresis at 270° near 17°.
+θ2 at 270° on the ``paper`` plant this compensator identifies a half-width of about 18°,
+and vision-pid's f sits on its ±15° limit for three quarters of the trial. That is
+what leaves vision-pid's θ2 hysteresis at 270° near 17°.
 
 What. This compensator (``vision-pid-ff``) adds the inverse of a backlash of half-width
 ε̂ per joint to the paper's law::
@@ -216,9 +217,9 @@ class AdaptiveFeedForwardPID:
             sigma *= self._inv_vs_dt
             np.tanh(sigma, out=sigma)
             self._prev[:] = d
-        else:  # a NaN master joint: no feed-forward there, and its last finite θ_d kept
-            sigma[:] = np.where(finite, np.tanh((np.where(finite, d, 0.0) - self._prev)
-                                                * self._inv_vs_dt), 0.0)  # fmt: skip
+        else:  # a NaN master joint: σ = 0 there (no feed-forward), its last θ_d kept
+            v = np.where(finite, d, self._prev) - self._prev
+            np.tanh(v * self._inv_vs_dt, out=sigma)
             self._prev[finite] = d[finite]
         total = self._total
         np.multiply(self._eps, sigma, out=total)
