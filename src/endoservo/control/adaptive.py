@@ -78,10 +78,10 @@ class AdaptiveFeedForwardConfig:
     Notes
     -----
     The defaults (γ = 1/s, v_s = 20°/s) came from a coarse search with the 30 Hz encoder
-    in place of vision on the ``paper`` plant, reference sine, bends 0/90/180/270, over
-    γ ∈ {0.25, 0.5, 1, 2} and v_s ∈ {2, 5, 10, 20, 30, 40}, with the vision PID's gains
-    unchanged: a small v_s switches too abruptly at the reversal and overshoots at
-    small bends; a large one under-compensates mid-stroke.
+    in place of vision on the ``paper`` plant, reference sine, bends 0/90/180/270: 11
+    pairs drawn from γ ∈ {0.25, 0.5, 1, 2} and v_s ∈ {2, 5, 10, 20, 30, 40} (not the full
+    grid), with the vision PID's gains unchanged: a small v_s switches too abruptly at
+    the reversal and overshoots at small bends; a large one under-compensates mid-stroke.
     """
 
     adaptation_rate_per_s: float = 1.0
