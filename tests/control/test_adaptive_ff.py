@@ -144,6 +144,7 @@ def test_limits_hold_and_nan_never_gets_out() -> None:
     c = AdaptiveFeedForwardPID(PIDConfig(), SCHEDULE, cfg)
     rng = np.random.default_rng(1)
     d = np.zeros(2)
+    top = np.zeros(2)
     for k in range(3000):
         d = d + np.array([0.05, -0.05])  # steady motion: σ ≈ ±1
         if k % 33 == 0:
@@ -161,10 +162,36 @@ def test_limits_hold_and_nan_never_gets_out() -> None:
         assert (np.abs(c.pid_correction_deg) <= 15.0 + EXACT).all()
         eps = c.half_width_deg
         assert np.isfinite(eps).all() and (eps >= 0).all() and (eps <= 10.0).all()
-    assert np.array_equal(c.half_width_deg, [10.0, 10.0])  # it pushed ε̂ to its bound
+        top = np.maximum(top, eps)
+    assert np.array_equal(top, [10.0, 10.0])  # it pushed ε̂ to its bound
     c.reset()
     assert np.array_equal(c.half_width_deg, [0.0, 0.0])
     assert np.array_equal(c.correction_deg, [0.0, 0.0])
+
+
+def test_when_vision_is_lost_the_feed_forward_decays_as_f_does() -> None:
+    """ε̂ and f are held, decayed by exp(−gap / hold_decay_s) at each rejected update, so a
+    long outage returns to the open loop (θ_c = θ_d)."""
+    cfg = AdaptiveFeedForwardConfig(initial_half_width_deg=6.0, adaptation_rate_per_s=0.0)
+    c = AdaptiveFeedForwardPID(PIDConfig(hold_decay_s=0.5), SCHEDULE, cfg)
+    period = SCHEDULE.period_ticks
+    c.command(0, np.zeros(2))
+    assert c.update(0, np.zeros(2), np.array([-2.0, 2.0]), 1.0)
+    f0 = c.pid_correction_deg.copy()
+    for n in range(1, 61):  # two seconds without an estimate
+        assert not c.update(n * period, np.zeros(2), None, 0.0)
+        gap_s = n * period * SCHEDULE.dt_s
+        np.testing.assert_allclose(c.half_width_deg, 6.0 * math.exp(-gap_s / 0.5), rtol=1e-12)
+        np.testing.assert_allclose(c.pid_correction_deg, f0 * math.exp(-gap_s / 0.5), rtol=1e-12)
+    d = np.array([0.01, -0.01])  # moving: the feed-forward would push at full ε̂
+    out = c.command(61 * period, d)
+    assert np.abs(out - d).max() < 0.1 and np.abs(c.correction_deg).max() < 0.1
+    # with hold_decay_s=None both are held unchanged
+    c = AdaptiveFeedForwardPID(PIDConfig(hold_decay_s=None), SCHEDULE, cfg)
+    c.command(0, np.zeros(2))
+    c.update(0, np.zeros(2), np.array([-2.0, 2.0]), 1.0)
+    c.update(500, np.zeros(2), None, 0.0)
+    assert np.array_equal(c.half_width_deg, [6.0, 6.0])
 
 
 def test_a_rejected_estimate_adapts_nothing() -> None:

@@ -33,12 +33,16 @@ waiting for the error; the PID corrects whatever the backlash model misses.
 
 Safety. f keeps its own clamp; the total correction is clamped to ±``limit_deg``;
 ε̂ stays in [0, ``max_half_width_deg``]. A non-finite θ_d joint takes σ = 0 (no
-feed-forward, no adaptation) and its last finite command; a rejected estimate adapts
-nothing; so no NaN reaches ε̂ or the motors.
+feed-forward, no adaptation) and its last finite command; so no NaN reaches ε̂ or the
+motors. A rejected estimate adapts nothing, and when vision is lost ε̂ decays with the
+PID's own hold decay (:attr:`PIDConfig.hold_decay_s`, from the previous update), as f
+does: a long outage degrades to the open loop, not to a feed-forward learnt at a bend the
+sheath may no longer have.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -136,6 +140,7 @@ class AdaptiveFeedForwardPID:
         self._lo, self._hi = np.array(limits.low_deg), np.array(limits.high_deg)
         self._dt_s = schedule.dt_s
         self._period_s = schedule.period_s
+        self._hold_decay_s = pid.hold_decay_s
         cfg = self.config
         self._gamma = cfg.adaptation_rate_per_s
         self._inv_vs_dt = 1.0 / (cfg.velocity_scale_deg_s * self._dt_s)
@@ -179,6 +184,7 @@ class AdaptiveFeedForwardPID:
         self._total[:] = 0.0
         self._last_cmd[:] = np.clip(0.0, self._lo, self._hi)
         self._last_update_tick: int | None = None
+        self._last_seen_tick: int | None = None
 
     def update(
         self,
@@ -192,9 +198,13 @@ class AdaptiveFeedForwardPID:
         Returns
         -------
         bool
-            Whether the estimate was accepted; a rejected one changes neither f nor ε̂.
+            Whether the estimate was accepted. A rejected one adapts nothing; f and ε̂
+            are held, decayed by the hold decay since the previous update.
         """
+        seen, self._last_seen_tick = self._last_seen_tick, tick
         if not self.pid.update(tick, theta_d_deg, measurement_deg, confidence):
+            if self._hold_decay_s is not None and seen is not None:
+                self._eps *= math.exp(-max(tick - seen, 0) * self._dt_s / self._hold_decay_s)
             return False
         last = self._last_update_tick
         h = self._period_s if last is None else min((tick - last) * self._dt_s, self._period_s)
