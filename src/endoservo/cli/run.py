@@ -42,15 +42,6 @@ LOOP = {
     },
     "paper": {"bends": (0.0, 90.0, 180.0, 270.0), "trials": 7, "periods": 7, "background": "colon"},
 }
-#: Table II's rows: the paper's two, the bounds and baseline, then ours beyond the paper.
-COMPENSATOR_ORDER = (
-    "none",
-    "vision-pid",
-    "encoder-pid-30hz",
-    "encoder-pid-1khz",
-    "model-ff",
-    "vision-pid-ff",
-)
 
 
 def source_hash() -> str:
@@ -86,6 +77,7 @@ def run(
     """Run the main job: pose model, Fig. 7, Table II and Fig. 8, into OUT."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from endoservo.experiments.closed_loop import COMPENSATORS
     from endoservo.experiments.pose_eval import evaluate_segmentation
     from endoservo.experiments.presets import cache_root, ensure_model, get_preset, preset_summary
     from endoservo.experiments.table2 import rmse_reduction, run_table2
@@ -147,11 +139,11 @@ def run(
         transient=True,
     ) as bar:
         task = bar.add_task("trials", total=None)
-        jobs = worker_count(1, len(loop["bends"]) * len(COMPENSATOR_ORDER) * loop["trials"])
+        jobs = worker_count(1, len(loop["bends"]) * len(COMPENSATORS) * loop["trials"])
         table = run_table2(
             prof.plant,
             loop["bends"],
-            COMPENSATOR_ORDER,
+            COMPENSATORS,
             loop["trials"],
             base,
             traj,

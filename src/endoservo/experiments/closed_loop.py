@@ -73,7 +73,8 @@ from endoservo.plant.tsm import Plant, PlantReading
 
 FloatArray = NDArray[np.float64]
 
-#: Compensators a run can use; see :func:`build_compensator`.
+#: Compensators a run can use (see :func:`build_compensator`), in Table II's row order: the
+#: paper's two, the bounds and the classical baseline, then ours beyond the paper.
 COMPENSATORS = (
     "none",
     "vision-pid",
