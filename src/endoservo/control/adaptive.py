@@ -42,7 +42,6 @@ sheath may no longer have.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -138,12 +137,9 @@ class AdaptiveFeedForwardPID:
         n = pid.n_joints
         limits = pid.command_limits()
         self._lo, self._hi = np.array(limits.low_deg), np.array(limits.high_deg)
-        self._dt_s = schedule.dt_s
-        self._period_s = schedule.period_s
-        self._hold_decay_s = pid.hold_decay_s
         cfg = self.config
         self._gamma = cfg.adaptation_rate_per_s
-        self._inv_vs_dt = 1.0 / (cfg.velocity_scale_deg_s * self._dt_s)
+        self._inv_vs_dt = 1.0 / (cfg.velocity_scale_deg_s * schedule.dt_s)
         self._eps_max = cfg.max_half_width_deg
         self._limit = cfg.limit_deg
         self._eps = np.zeros(n)
@@ -183,8 +179,6 @@ class AdaptiveFeedForwardPID:
         self._prev[:] = 0.0
         self._total[:] = 0.0
         self._last_cmd[:] = np.clip(0.0, self._lo, self._hi)
-        self._last_update_tick: int | None = None
-        self._last_seen_tick: int | None = None
 
     def update(
         self,
@@ -201,15 +195,11 @@ class AdaptiveFeedForwardPID:
             Whether the estimate was accepted. A rejected one adapts nothing; f and ε̂
             are held, decayed by the hold decay since the previous update.
         """
-        seen, self._last_seen_tick = self._last_seen_tick, tick
-        if not self.pid.update(tick, theta_d_deg, measurement_deg, confidence):
-            if self._hold_decay_s is not None and seen is not None:
-                self._eps *= math.exp(-max(tick - seen, 0) * self._dt_s / self._hold_decay_s)
+        pid = self.pid
+        if not pid.update(tick, theta_d_deg, measurement_deg, confidence):
+            self._eps *= pid.last_hold_decay  # the decay the PID gave f
             return False
-        last = self._last_update_tick
-        h = self._period_s if last is None else min((tick - last) * self._dt_s, self._period_s)
-        self._last_update_tick = tick
-        step = self._gamma * h * self.pid.correction_deg * self._sigma
+        step = self._gamma * pid.last_interval_s * pid.correction_deg * self._sigma
         np.clip(self._eps + step, 0.0, self._eps_max, out=self._eps)
         return True
 

@@ -468,14 +468,20 @@ class VisionPID:
         self.rejected = 0
         #: Estimates the rate gate rejected (counted in ``rejected`` too).
         self.gated = 0
+        #: The time step h (s) of the last accepted update (None before the first).
+        self.last_interval_s: float | None = None
+        #: The hold decay applied by the last rejected update (1 without decay).
+        self.last_hold_decay = 1.0
 
     def _reject(self, tick: int) -> bool:
         cfg = self.config
+        decay = 1.0
         if cfg.hold_decay_s is not None and self._last_update_tick is not None:
             gap_s = (tick - self._last_update_tick) * self._dt_s
             decay = math.exp(-max(gap_s, 0.0) / cfg.hold_decay_s)
             self._f *= decay
             self._zs = [z * decay for z in self._zs]
+        self.last_hold_decay = decay
         self._last_update_tick = tick
         self.rejected += 1
         return False
@@ -562,6 +568,7 @@ class VisionPID:
         self._gate_ref, self._gate_candidate = (tick, theta), None
         self._last_good_tick = tick
         self._last_update_tick = tick
+        self.last_interval_s = h
         self.accepted += 1
         return True
 
