@@ -53,10 +53,8 @@ def table2_lines(rows: Sequence[dict[str, Any]], reductions: Sequence[dict[str, 
                 )
     lines = _table(header, out)
     if reductions:
-        # rows of results.json written before the compensator key existed are vision-pid's
         red = {
-            (r.get("compensator", "vision-pid"), r["sheath_deg"], r["joint"]): r["rmse_reduction"]
-            for r in reductions
+            (r["compensator"], r["sheath_deg"], r["joint"]): r["rmse_reduction"] for r in reductions
         }
         lines += _table(
             ["", *[f"{b:g}° θ{j}" for b in bends for j in (1, 2)]],
