@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import math
+import time
 
+import pytest
 from closed_loop_doubles import BlankCamera, OracleEstimator
 
 from endoservo.control.bench import run_loop_benchmark
@@ -19,3 +21,32 @@ def test_loop_benchmark_with_an_oracle_reports_realtime_factor_and_overhead():
     assert out["realtime_factor"] > 0 and math.isfinite(out["loop_overhead_us"])
     assert out["plant_step_us"] > 0
     print({k: round(v, 3) if isinstance(v, float) else v for k, v in out.items()})
+
+
+class SlowCamera(BlankCamera):
+    """A blank camera that takes at least ``delay_s`` per frame (a costly renderer)."""
+
+    def __init__(self, delay_s: float) -> None:
+        super().__init__()
+        self.delay_s = delay_s
+
+    def capture(self, frame_index: int):
+        time.sleep(self.delay_s)
+        return super().capture(frame_index)
+
+
+def test_realtime_factor_without_capture_takes_out_exactly_the_capture_time():
+    plant = TendonSheathPlant(load_profile("paper").plant, 180.0)
+    delay_s = 0.02
+    out = run_loop_benchmark(
+        plant, SlowCamera(delay_s), OracleEstimator(plant, 2.0), duration_s=0.5
+    )
+    sim_s, wall_s, frames = out["sim_s"], out["wall_s"], out["frames"]
+    capture_s = 1e-3 * out["capture_ms_per_sim_s"] * sim_s
+    # Every frame slept, and all of that is counted as capture...
+    assert capture_s >= frames * delay_s
+    assert out["capture_ms_p50"] >= 1e3 * delay_s
+    # ...and taken out of the wall time, and nothing else is.
+    assert sim_s / out["realtime_factor_without_capture"] == pytest.approx(wall_s - capture_s)
+    assert out["realtime_factor_without_capture"] > out["realtime_factor"]
+    assert sim_s / out["realtime_factor"] == pytest.approx(wall_s)

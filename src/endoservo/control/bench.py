@@ -90,7 +90,15 @@ def run_loop_benchmark(
         ``frames``, ``plant_step_us`` (the plant's calls inside the loop, per tick),
         ``bare_plant_step_us`` (a bare loop over θ_d), ``loop_overhead_us`` (runner +
         compensator, per tick, without plant and vision), ``capture_ms_p50``, ``estimate_ms_p50``,
-        ``estimate_ms_p99``, ``vision_ms_per_sim_s`` and ``compensator``.
+        ``estimate_ms_p99``, ``vision_ms_per_sim_s``, ``capture_ms_per_sim_s``,
+        ``realtime_factor_without_capture`` and ``compensator``.
+
+    Notes
+    -----
+    ``realtime_factor_without_capture`` is simulated time over the wall time less the
+    captures: what the same loop would run at if frames cost nothing to make, as with a
+    physical endoscope, whose frames arrive from its own hardware. It shows how much of
+    the cost is the simulated camera rather than the estimator, plant and compensator.
     """
     from endoservo.experiments.closed_loop import ClosedLoopConfig, run_closed_loop
     from endoservo.experiments.trajectories import reference_sine
@@ -113,7 +121,8 @@ def run_loop_benchmark(
 
     timed = _TimedPlant(plant)
     result = run_closed_loop(timed, (t_s, theta_d), config, camera=camera, estimator=estimator)
-    vision_s = 1e-3 * float(np.sum(result.capture_ms) + np.sum(result.estimate_ms))
+    capture_s = 1e-3 * float(np.sum(result.capture_ms))
+    vision_s = capture_s + 1e-3 * float(np.sum(result.estimate_ms))
     sim_s = steps * plant.dt_s
     frames = int(result.capture_ticks.size)
 
@@ -134,4 +143,6 @@ def run_loop_benchmark(
         "estimate_ms_p50": pct(result.estimate_ms, 50.0),
         "estimate_ms_p99": pct(result.estimate_ms, 99.0),
         "vision_ms_per_sim_s": 1e3 * vision_s / sim_s,
+        "capture_ms_per_sim_s": 1e3 * capture_s / sim_s,
+        "realtime_factor_without_capture": sim_s / max(result.wall_s - capture_s, 1e-9),
     }
