@@ -1,6 +1,7 @@
 """Bad input gets a clear error naming the parameter, the value and what is valid."""
 
 import dataclasses
+import itertools
 import json
 
 import numpy as np
@@ -19,10 +20,21 @@ def test_bad_bend_rejected(bend):
         TendonSheathPlant(PlantConfig(), bend)
 
 
-@pytest.mark.parametrize("bend", [45.0, 135.0, 360.0])
-def test_continuous_bends_accepted(bend):
-    plant = TendonSheathPlant(PlantConfig(), bend)
-    plant.simulate(np.zeros((10, 2)))
+def test_continuous_bends_accepted_and_friction_grows_with_them():
+    """Bends between and beyond the paper's four are accepted; more bend, more lost motion."""
+    config = load_profile("paper").plant
+    t_s = np.arange(0.0, 5.0, config.dt_s)
+    cmd = np.repeat(30.0 * np.sin(2 * np.pi * 0.4 * t_s)[:, None], 2, axis=1)
+    swings = []
+    for bend in (0.0, 45.0, 135.0, 360.0):
+        plant = TendonSheathPlant(config, bend)
+        assert plant.sheath_bend_deg == bend
+        theta = plant.simulate(cmd).theta_deg[len(t_s) // 2 :, 0]
+        swings.append(theta.max() - theta.min())
+    # The capstan friction rises with the total bend, so the joint sweeps less of the
+    # same 60° command at every larger bend.
+    assert all(a > b for a, b in itertools.pairwise(swings))
+    assert swings[0] < 60.0
 
 
 @pytest.mark.parametrize(
