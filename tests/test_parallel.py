@@ -73,3 +73,16 @@ def test_a_bad_jobs_variable_fails_before_any_work(tmp_path, monkeypatch) -> Non
         with pytest.raises(EndoservoError, match="ENDOSERVO_JOBS='many' is not valid"):
             CliRunner().invoke(app, args, catch_exceptions=False)
     assert not (tmp_path / "run").exists()
+
+
+def test_torch_threads_sets_the_count_for_the_block_and_restores_it() -> None:
+    before = torch.get_num_threads()
+    target = 1 if before != 1 else 2
+    with parallel.torch_threads(target):
+        assert torch.get_num_threads() == target
+    assert torch.get_num_threads() == before
+    with pytest.raises(RuntimeError), parallel.torch_threads(target):
+        raise RuntimeError("restored on the way out too")
+    assert torch.get_num_threads() == before
+    with parallel.torch_threads(0):  # 0 leaves torch's setting alone
+        assert torch.get_num_threads() == before

@@ -20,9 +20,9 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import queue
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from typing import Any
 
 from endoservo.errors import EndoservoError
@@ -89,6 +89,37 @@ def worker_count(threads_per_task: int, n_tasks: int) -> int:
     cores = available_cores()
     per_task = threads_per_task if threads_per_task > 0 else cores
     return max(1, min(n, cores // per_task))
+
+
+#: torch threads of the pose estimator inside a closed loop. On the 2-core target two
+#: threads give a lower median estimate but stall: the first forward pass after a capture
+#: sometimes takes 10-20 ms (likely an OpenMP barrier waiting for the second core, which
+#: the renderer's and OpenCV's threads share). The estimate p99 is 16-19 ms on two
+#: threads against 9-10 ms on one, the p50 5.3-5.6 against 6.0-6.4 ms (``bench loop``,
+#: alternated in one process). One thread costs 3-7 % of the loop's real-time factor for
+#: half the latency tail, and it is what the Table II workers use, so ``experiment`` and
+#: ``bench loop`` run the loop that ``run`` does. The features are bit-identical on any
+#: number of threads.
+LOOP_TORCH_THREADS: int = 1
+
+
+@contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """Run the block with torch on ``n`` CPU threads, and restore the setting after it.
+
+    ``n = 0`` leaves torch's setting alone. torch is imported only when it is changed.
+    """
+    if n <= 0:
+        yield
+        return
+    import torch
+
+    old = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
 
 
 def spawn_pool(

@@ -9,6 +9,7 @@ from typer.testing import CliRunner
 
 from endoservo.cli import app
 from endoservo.errors import EndoservoError
+from endoservo.parallel import LOOP_TORCH_THREADS
 from endoservo.scene import EndoscopeRenderer, SceneConfig
 
 runner = CliRunner()
@@ -310,6 +311,7 @@ def test_bench_loop_uses_the_loop_config(cache, tmp_path):
                *extra)  # fmt: skip
         figures = json.loads(js.read_text())
         assert figures["compensator"] == "vision-pid" and figures["realtime_factor"] > 0
+        assert figures["torch_threads"] == LOOP_TORCH_THREADS == 1
         frames.append(figures["frames"])
     assert frames == [13, 6]
 

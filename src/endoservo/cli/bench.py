@@ -78,6 +78,7 @@ def bench_loop(
     from endoservo.control.bench import DURATION_RANGE_S, run_loop_benchmark
     from endoservo.errors import check_range
     from endoservo.experiments.sensors import SimulatedCamera
+    from endoservo.parallel import LOOP_TORCH_THREADS, torch_threads
     from endoservo.plant.profiles import load_profile
     from endoservo.plant.tsm import TendonSheathPlant
     from endoservo.scene import EndoscopeRenderer, SceneConfig
@@ -86,18 +87,18 @@ def bench_loop(
     check_range("duration_s", duration_s, *DURATION_RANGE_S, " s")
     plant = TendonSheathPlant(load_profile("paper").plant, 180.0)
     config = loop_config(loop_config_path, plant.n_joints)
-    # The loop uses every core torch is given, as `endoservo run` and `experiment` do:
-    # the estimate is on the critical path of each frame (the next frame needs its f).
     est, _ = pose.load_estimator(model, preset)
     renderer = EndoscopeRenderer(SceneConfig(), background="colon", seed=0)
-    figures = run_loop_benchmark(
-        plant,
-        SimulatedCamera(renderer, plant, frame_period_s=1.0 / config.vision_rate_hz),
-        est,
-        config=config,
-        duration_s=duration_s,
-    )
+    # The estimator gets as many torch threads as in `experiment` and `run`.
+    with torch_threads(LOOP_TORCH_THREADS):
+        figures = run_loop_benchmark(
+            plant,
+            SimulatedCamera(renderer, plant, frame_period_s=1.0 / config.vision_rate_hz),
+            est,
+            config=config,
+            duration_s=duration_s,
+        )
+        figures["torch_threads"] = torch.get_num_threads()
     renderer.close()
-    figures["torch_threads"] = torch.get_num_threads()
     _print("closed loop with vision (render + estimate + plant + compensator)", figures)
     maybe_write_json(json_path, figures)

@@ -71,6 +71,7 @@ def experiment(
     from endoservo.experiments.master import load_master_csv, teleop_trajectory
     from endoservo.experiments.table2 import run_trial
     from endoservo.experiments.trajectories import SineTrajectory
+    from endoservo.parallel import LOOP_TORCH_THREADS, torch_threads
     from endoservo.plant.config import check_sheath_bend_deg
     from endoservo.plots.fig8 import plot_fig8
     from endoservo.scene.backgrounds import load_background
@@ -95,9 +96,11 @@ def experiment(
     if compensator in VISION_COMPENSATORS:
         estimator, _ = load_estimator(model, preset, subgrid)
     cfg = dataclasses.replace(base, compensator=compensator, seed=seed, observe_vision=False)
-    res = run_trial(
-        prof.plant, sheath_deg, cfg, traj, estimator=estimator, background=background, trial=seed
-    )
+    with torch_threads(LOOP_TORCH_THREADS):
+        res = run_trial(
+            prof.plant, sheath_deg, cfg, traj, estimator=estimator, background=background,
+            trial=seed,
+        )  # fmt: skip
     mask = (
         sine_evaluation_mask(res.t_s, sine)
         if trajectory == "sine"

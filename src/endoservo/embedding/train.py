@@ -21,10 +21,9 @@ another process competes for the cores (OpenMP threads spin-wait).
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -44,6 +43,7 @@ from endoservo.embedding.loss import contrastive_loss, l2_penalty
 from endoservo.embedding.model import SiameseConfig, SiameseNet, architecture_hash
 from endoservo.errors import EndoservoError, check_choice, check_int, check_positive, check_range
 from endoservo.io import read_json, write_json_atomic
+from endoservo.parallel import torch_threads
 
 __all__ = ["EpochInfo", "TrainConfig", "TrainResult", "train_siamese"]
 
@@ -208,17 +208,6 @@ def _epoch_seed(seed: int, epoch: int) -> int:
     return int.from_bytes(digest[:8], "little") & (2**63 - 1)
 
 
-@contextlib.contextmanager
-def _threads(n: int) -> Iterator[None]:
-    old = torch.get_num_threads()
-    if n > 0:
-        torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(old)
-
-
 def _differences(saved: dict[str, Any], now: dict[str, Any]) -> list[str]:
     diffs: list[str] = []
     for section in ("model", "train"):
@@ -362,7 +351,7 @@ def train_siamese(
     n = pairs_x1.shape[0]
     y_all = torch.from_numpy(y_np)
 
-    with torch.random.fork_rng(devices=[]), _threads(tc.num_threads):
+    with torch.random.fork_rng(devices=[]), torch_threads(tc.num_threads):
         torch.manual_seed(tc.seed)
         model = SiameseNet(model_config)
         optimizer = torch.optim.Adam(model.parameters(), lr=tc.lr)

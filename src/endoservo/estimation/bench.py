@@ -11,9 +11,9 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import torch
 
 from endoservo.estimation.estimator import FourNetworkEstimator
+from endoservo.parallel import torch_threads
 from endoservo.scene import EndoscopeRenderer, SceneConfig
 
 #: Poses of the benchmark frames are drawn uniformly over the paper's ranges.
@@ -38,9 +38,7 @@ def run_pose_benchmark(
     est: FourNetworkEstimator, repeats: int = 200, frames: int = 20, background: str = "colon"
 ) -> dict[str, object]:
     """Time ``repeats`` estimates of 640x480 frames; medians and p99 in ms."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    try:
+    with torch_threads(1):
         rng = np.random.default_rng(_SEED)
         renderer = EndoscopeRenderer(SceneConfig(), background=background, seed=_SEED)
         images = [
@@ -65,8 +63,6 @@ def run_pose_benchmark(
                     key = "embed_theta2" if k.startswith("embed_theta2") else k
                     stages.setdefault(key, []).append(v)
             results[backend] = stages
-    finally:
-        torch.set_num_threads(threads)
     kd, bf = results["kdtree"], results["brute"]
     search = lambda s: np.median(s["search_theta1"]) + np.median(s["search_theta2"])  # noqa: E731
     return {

@@ -33,7 +33,7 @@ from endoservo.experiments.closed_loop import (
 )
 from endoservo.experiments.sensors import SimulatedCamera
 from endoservo.experiments.trajectories import SineTrajectory
-from endoservo.parallel import run_tasks
+from endoservo.parallel import LOOP_TORCH_THREADS, run_tasks, torch_threads
 from endoservo.plant.config import PlantConfig
 from endoservo.plant.tsm import TendonSheathPlant
 from endoservo.scene import EndoscopeRenderer, SceneConfig
@@ -206,9 +206,10 @@ def run_table2(
     """Run every (bend, compensator, trial) cell; see the module docstring.
 
     ``on_trial`` is called with each trial's label as it finishes. With ``jobs > 1`` the
-    trials run in that many spawned processes (:func:`~endoservo.parallel.run_tasks`,
-    one torch thread each: a one-frame forward pass gives the same features on any
-    number of threads). Each trial is self-contained (its own plant, renderer and camera
+    trials run in that many spawned processes (:func:`~endoservo.parallel.run_tasks`).
+    Every trial's estimator runs on :data:`~endoservo.parallel.LOOP_TORCH_THREADS` torch
+    threads, here or in a worker (a one-frame forward pass gives the same features on
+    any number of threads). Each trial is self-contained (its own plant, renderer and camera
     noise, seeded by its index), so the rows do not depend on ``jobs``; only the measured
     latency does.
     """
@@ -233,14 +234,15 @@ def run_table2(
             runs = trials if comp in VISION_COMPENSATORS else 1
             on_trial(f"{comp} at {bend:g}°, trial {k + 1}/{runs}")
 
-    run_tasks(
-        _trial_task,
-        [(plant_config, bend, cfg, trajectory, background, k) for bend, _, k, cfg in cells],
-        context=estimator,
-        jobs=jobs,
-        worker_threads=1,
-        on_done=record,
-    )
+    with torch_threads(LOOP_TORCH_THREADS):  # for the trials that run in this process
+        run_tasks(
+            _trial_task,
+            [(plant_config, bend, cfg, trajectory, background, k) for bend, _, k, cfg in cells],
+            context=estimator,
+            jobs=jobs,
+            worker_threads=LOOP_TORCH_THREADS,
+            on_done=record,
+        )
     trial_rows: list[dict[str, Any]] = []
     for (bend, comp, k, _), rows in zip(cells, cell_rows, strict=True):
         needs_camera = comp in VISION_COMPENSATORS
