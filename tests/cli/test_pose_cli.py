@@ -8,7 +8,9 @@ import pytest
 from typer.testing import CliRunner
 
 from endoservo.cli import app
+from endoservo.cli.experiment import DISCARD_S
 from endoservo.errors import EndoservoError
+from endoservo.experiments.trajectories import SineTrajectory
 from endoservo.parallel import LOOP_TORCH_THREADS
 from endoservo.scene import EndoscopeRenderer, SceneConfig
 
@@ -53,8 +55,17 @@ def test_estimate_json_rows(cache, tmp_path):
     assert "model:" in result
     (row,) = json.loads(out.read_text())
     assert set(row) == {"image", "theta1_deg", "theta2_deg", "confidence", "ms"}
-    assert -5 <= row["theta1_deg"] <= 50 and -50 <= row["theta2_deg"] <= 50
-    assert 0.0 <= row["confidence"] <= 1.0 and row["ms"] > 0
+    assert row["ms"] > 0
+    # The PNG is lossless: the command estimates exactly what the estimator gives in
+    # process on the rendered frame.
+    from endoservo.experiments.presets import ensure_model, get_preset
+
+    est, _, _ = ensure_model(get_preset("quick"), jobs=1)
+    rgb = EndoscopeRenderer(SceneConfig(), background="colon", seed=3).render(20.0, -10.0).image
+    want = est.estimate(rgb)
+    got = (row["theta1_deg"], row["theta2_deg"], row["confidence"])
+    assert got == (want.theta1_deg, want.theta2_deg, want.confidence)
+    assert want.confidence > 0.0
 
 
 def test_estimate_no_subgrid_returns_grid_angles(cache, tmp_path):
@@ -100,9 +111,13 @@ def test_evaluate_pose_rows_and_figures(cache, tmp_path):
     assert {("training", "all", 1), ("sine", "colon", 2), ("teleop", "colon", 1)} <= cases
     assert all(set(r) >= {"case", "background", "joint", "rmse_deg"} for r in rows)
     assert (tmp_path / "fig7_colon.png").is_file() and (tmp_path / "strip_colon.png").is_file()
-    # Even the tiny quick model beats a constant guess at the range centre on θ1.
-    sine1 = next(r for r in rows if r["case"] == "sine" and r["joint"] == 1)
-    assert sine1["rmse_deg"] < 19.0
+    # A constant guess at the centre of the sine has an RMSE of amplitude/√2 (19.4° for
+    # θ1, 35.4° for θ2). Even the tiny quick model (about 5° and 12° here) is under half
+    # of that on both joints.
+    sine = SineTrajectory()
+    for joint, amplitude in zip((1, 2), sine.amplitude_deg, strict=True):
+        row = next(r for r in rows if r["case"] == "sine" and r["joint"] == joint)
+        assert row["rmse_deg"] < 0.5 * amplitude / np.sqrt(2)
 
 
 def test_evaluate_segmentation_user_background(cache, tmp_path):
@@ -264,10 +279,23 @@ def test_experiment_writes_the_documented_json_and_files(cache, tmp_path):
     assert set(result) == {"sheath_deg", "compensator", "joints"}
     assert (result["sheath_deg"], result["compensator"]) == (135.0, "vision-pid")
     assert [j["joint"] for j in result["joints"]] == [1, 2]
+    data = np.genfromtxt(out / "timeseries_vision-pid_135.csv", delimiter=",", names=True)
+    # The figures are those of the written time series (every tick, 5 significant digits)
+    # over the evaluated ticks: all but the first 20 % of this short master.
+    from endoservo.experiments.closed_loop import evaluation_mask
+
+    t_s = data["t_s"]
+    mask = evaluation_mask(t_s, min(DISCARD_S, 0.2 * t_s[-1]))
     for j in result["joints"]:
         assert set(j) == {"joint", "hysteresis_size_deg", "rmse_deg", "estimation_rmse_deg"}
-        assert j["hysteresis_size_deg"] >= 0.0 and j["estimation_rmse_deg"] is not None
-    data = np.genfromtxt(out / "timeseries_vision-pid_135.csv", delimiter=",", names=True)
+        n = j["joint"]
+        err = (data[f"theta{n}_d_deg"] - data[f"theta{n}_deg"])[mask]
+        assert j["hysteresis_size_deg"] == pytest.approx(np.ptp(err), abs=5e-3)
+        assert j["rmse_deg"] == pytest.approx(np.sqrt(np.mean(err**2)), abs=5e-3)
+        hat = data[f"theta{n}_hat_deg"]
+        seen = mask & np.isfinite(hat)
+        est_rmse = np.sqrt(np.mean((hat[seen] - data[f"theta{n}_deg"][seen]) ** 2))
+        assert j["estimation_rmse_deg"] == pytest.approx(est_rmse, abs=5e-3)
     for col in ("theta1_c_deg", "theta2_c_deg", "motor1a_deg", "motor2b_deg"):
         assert np.isfinite(data[col]).all()
     assert np.isfinite(data["theta1_hat_deg"]).any()  # the estimates are recorded
