@@ -115,7 +115,16 @@ def test_encoder_runs_also_record_vision_when_a_camera_is_given(runs):
     res, rows = runs[("encoder-pid-30hz", 180.0)]
     assert res.measurement == "encoder"
     assert res.capture_ticks.size > 0 and not res.applied.any()
-    assert all(r["estimation_rmse_deg"] is not None for r in rows)
+    # The oracle's error is N(0, NOISE_DEG²) per joint and frame, independent of the loop,
+    # so over the n evaluated frames the RMS estimates NOISE_DEG with a relative standard
+    # error of 1/sqrt(2n) (var of s² is 2σ⁴/n): n = 203 gives 5.0 %; 4.5 of them is 22 %.
+    # Measured: 1.977 and 1.907 deg (-1.2 %, -4.7 %).
+    m = sine_evaluation_mask(res.t_s, TRAJ)
+    n = int(m[res.capture_ticks].sum())
+    assert n > 150  # ~2/3 of 10 s at 30 Hz; keeps the tolerance below ~25 %
+    rel = 4.5 / np.sqrt(2 * n)
+    for r in rows:
+        assert r["estimation_rmse_deg"] == pytest.approx(NOISE_DEG, rel=rel)
 
 
 def test_lost_and_dropped_frames_hold_the_correction_and_stay_safe(plant_config):

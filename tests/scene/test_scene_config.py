@@ -159,6 +159,18 @@ def test_vignetting_is_one_at_centre_and_darkens_corners() -> None:
     assert v.shape == (480, 640, 3) and v.dtype == np.float32
     assert v[int(calib.cy_px), int(calib.cx_px), 0] == pytest.approx(1.0, abs=1e-3)
     assert min(v[0, 0, 0], v[-1, -1, 0]) == pytest.approx(0.6, abs=0.02)
+    # Closed form gain = 1 - s·rho²·(0.6 + 0.4·rho²) where the shape factor is far from 1:
+    # principal point (320, 240) at 640x480 puts the farthest corner, pixel (0, 0), at
+    # hypot(320, 240) = 400 px, so column 520 of row 240 is at rho = 0.5 and column 620 at
+    # rho = 0.75. float32 map: 1e-6 absolute.
+    s = 0.4
+    v = vignetting_map(CameraCalibration(cx_px=320.0, cy_px=240.0), s)
+    for col, rho in ((520, 0.5), (620, 0.75)):
+        rho2 = rho * rho
+        expected = 1.0 - s * rho2 * (0.6 + 0.4 * rho2)  # 0.93, 0.814375
+        np.testing.assert_allclose(v[240, col], expected, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(v[0, 0], 1.0 - s, rtol=0, atol=1e-6)  # rho = 1 exactly
+    np.testing.assert_allclose(v[240, 320], 1.0, rtol=0, atol=1e-6)  # rho = 0
 
 
 def test_frame_gains_drift_smoothly_and_deterministically() -> None:

@@ -1,0 +1,134 @@
+"""The hysteresis metrics against closed forms: an ideal play operator driven by a sine.
+
+Play (backlash) operator of half-width ε: the output y follows the input x only while
+|x − y| would exceed ε, i.e. y_k = min(max(y_{k−1}, x_k − ε), x_k + ε). Driven by
+x = A sin(ωt) with 0 ≤ ε < A, after the first contact it traces, every period, the
+parallelogram (lagging, clockwise in the x–y plane):
+
+* ascending branch (ẋ > 0): y = x − ε, except the flat y = −A + ε for x ∈ [−A, −A + 2ε]
+  right after the lower reversal;
+* descending branch (ẋ < 0): y = x + ε, except the flat y = A − ε for x ∈ [A − 2ε, A].
+
+Closed forms (metrics take θ_d = x, θ = y, e = θ_d − θ = x − y):
+
+* hysteresis size = max e − min e: e = +ε on the sliding ascending branch and −ε on the
+  sliding descending one, |e| ≤ ε elsewhere, so size = 2ε, exactly (no sampling error: on
+  the sliding branches y = x ∓ ε holds sample by sample).
+* loop width = max over θ_d of (descending − ascending) = (x + ε) − (x − ε) = 2ε wherever
+  both branches slide (|x| < A − 2ε); near the reversals the gap is A − |x| < 2ε. Positive
+  for this lagging loop (the module's convention).
+* loop area per period = ∫ (y_down − y_up) dx over [−A, A]
+  = 2·∫_0^{2ε} u du + 2ε·(2A − 4ε) = 4ε² + 4εA − 8ε² = 4ε(A − ε).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from endoservo.experiments.metrics import hysteresis_size_deg, loop_area_deg2, loop_width_deg
+
+DT_S = 1e-3  # 1 kHz sampling, as the plant's
+PERIODS = 4  # the first is discarded, as by the callers (plant_sweep, closed_loop)
+#: 0.5 Hz: the half period is a whole number of samples, so the descending samples mirror
+#: the ascending ones; 0.37 Hz: incommensurate, the bins see different x on the branches.
+FREQUENCIES_HZ = (0.5, 0.37)
+#: (A, ε) in degrees; all leave a sliding band |x| < A − 2ε wider than several θ_d bins.
+CASES = ((20.0, 2.0), (30.0, 5.0), (10.0, 4.0))
+
+
+def play(x: np.ndarray, eps: float, y0: float = 0.0) -> np.ndarray:
+    """Ideal play operator of half-width ``eps`` (deg) applied to ``x`` (deg)."""
+    y = np.empty_like(x)
+    prev = y0
+    for k, xk in enumerate(x):
+        prev = min(max(prev, xk - eps), xk + eps)
+        y[k] = prev
+    return y
+
+
+def sine(amplitude: float, freq_hz: float):
+    """x = A sin(ωt) over PERIODS periods at DT_S, the evaluated mask and its period count.
+
+    The mask starts at t = T (inclusive), so the evaluated path is a closed loop when the
+    run ends on a whole period.
+    """
+    period = 1.0 / freq_hz
+    t = np.arange(round(PERIODS * period / DT_S) + 1) * DT_S
+    x = amplitude * np.sin(2.0 * np.pi * freq_hz * t)
+    mask = t >= period - 1e-9
+    periods = (t[mask][-1] - t[mask][0]) / period
+    return x, mask, periods
+
+
+def max_step(amplitude: float, freq_hz: float) -> float:
+    """Largest change of x between two samples, A·ω·dt (deg)."""
+    return amplitude * 2.0 * np.pi * freq_hz * DT_S
+
+
+def test_play_operator_double_is_a_play_operator() -> None:
+    x, _, _ = sine(20.0, 0.5)
+    y = play(x, 2.0)
+    assert np.all(np.abs(x - y) <= 2.0 + 1e-12)
+    moved = np.flatnonzero(np.diff(y) != 0.0) + 1
+    # y moves only when dragged: then it sits exactly ε from x
+    np.testing.assert_allclose(np.abs(x[moved] - y[moved]), 2.0, rtol=0, atol=1e-12)
+    assert moved.size > 0.5 * x.size  # and it does slide most of the time
+
+
+@pytest.mark.parametrize("freq_hz", FREQUENCIES_HZ)
+@pytest.mark.parametrize(("amplitude", "eps"), CASES)
+def test_hysteresis_size_of_play_operator_is_two_eps(amplitude, eps, freq_hz) -> None:
+    x, m, _ = sine(amplitude, freq_hz)
+    # exact up to rounding: e = ±ε sample by sample on the sliding branches
+    assert hysteresis_size_deg(x, play(x, eps), m) == pytest.approx(2.0 * eps, abs=1e-9)
+
+
+@pytest.mark.parametrize("freq_hz", FREQUENCIES_HZ)
+@pytest.mark.parametrize(("amplitude", "eps"), CASES)
+def test_loop_width_of_play_operator_is_plus_two_eps(amplitude, eps, freq_hz) -> None:
+    x, m, _ = sine(amplitude, freq_hz)
+    width = loop_width_deg(x, play(x, eps), m)
+    # In a bin the gap is 2ε + (mean x of the descending samples − mean x of the ascending
+    # ones); both means lie in the same bin on samples at most one step A·ω·dt apart, so
+    # half a step bounds the bias (0 at 0.5 Hz, mirrored samples; measured ≤ 0.18 step).
+    # A step is ≤ 0.094° here, ≤ 1.2 % of 2ε: a factor 2 or a sign error fails.
+    assert width == pytest.approx(2.0 * eps, abs=0.5 * max_step(amplitude, freq_hz))
+
+
+@pytest.mark.parametrize(("amplitude", "eps"), CASES)
+def test_leading_loop_has_negative_width_and_the_same_size_and_area(amplitude, eps) -> None:
+    # θ = 2x − play(x) mirrors the loop about θ = θ_d: ascending x + ε, descending x − ε,
+    # so every bin's (descending − ascending) gap is in [−2ε, 0), and the module returns the
+    # largest gap: negative, but not −2ε (it comes from the outermost bin, where the gap
+    # closes towards the reversal), so only the sign and the bound are asserted.
+    x, m, periods = sine(amplitude, 0.5)
+    lead = 2.0 * x - play(x, eps)
+    assert -2.0 * eps - 1e-9 <= loop_width_deg(x, lead, m) < 0.0
+    assert hysteresis_size_deg(x, lead, m) == pytest.approx(2.0 * eps, abs=1e-9)
+    area = loop_area_deg2(x, lead, m, periods)
+    assert area == pytest.approx(4.0 * eps * (amplitude - eps), rel=1e-3)
+
+
+@pytest.mark.parametrize("freq_hz", FREQUENCIES_HZ)
+@pytest.mark.parametrize(("amplitude", "eps"), CASES)
+def test_loop_area_of_play_operator_is_four_eps_times_a_minus_eps(amplitude, eps, freq_hz) -> None:
+    x, m, periods = sine(amplitude, freq_hz)
+    area = loop_area_deg2(x, play(x, eps), m, periods)
+    # The sampled path differs from the parallelogram only at its 4 corners a period (each
+    # an O((A·ω·dt)²) sliver) and, at 0.37 Hz, by the sub-sample gap that leaves the loop
+    # open: measured ≤ 2.3e-5 relative. rel=1e-3 keeps a factor of 2, a per-period
+    # normalisation error (×3) or the ε² term (4εA instead, ≥ 11 % off here) failing.
+    assert area == pytest.approx(4.0 * eps * (amplitude - eps), rel=1e-3)
+    assert periods == pytest.approx(PERIODS - 1, abs=1e-3)
+
+
+def test_zero_backlash_gives_zero_size_width_and_area() -> None:
+    x, m, periods = sine(20.0, 0.5)
+    y = play(x, 0.0)
+    np.testing.assert_array_equal(y, x)
+    assert hysteresis_size_deg(x, y, m) == 0.0  # e is identically 0
+    # the mirrored samples' sin values agree only to rounding, so the bin means may differ
+    # in the last bits: 1e-9 is ~1e5 ulps of 20°, and 4 orders below any ε tested above
+    assert loop_width_deg(x, y, m) == pytest.approx(0.0, abs=1e-9)
+    assert loop_area_deg2(x, y, m, periods) == pytest.approx(0.0, abs=1e-9)
