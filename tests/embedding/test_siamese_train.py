@@ -122,7 +122,13 @@ def test_raising_epochs_continues_training(small_pairs, tmp_path: Path) -> None:
     two = TrainConfig(**{**SHORT.to_dict(), "epochs": 2})
     train_siamese(*small_pairs, MODEL, two, tmp_path, progress=False)
     more = train_siamese(*small_pairs, MODEL, SHORT, tmp_path, progress=False)
-    assert more.resumed_from_epoch == 2 and more.losses.shape == (SHORT.epochs,)
+    assert more.resumed_from_epoch == 2 and more.epochs_run == SHORT.epochs - 2
+    # The learning rate decays per epoch whatever the total, and every epoch has its own
+    # seed: 2 epochs, then 2 more, is exactly 4 epochs in one go.
+    straight = train_siamese(*small_pairs, MODEL, SHORT, progress=False)
+    _assert_same_weights(straight.model, more.model)
+    np.testing.assert_array_equal(straight.losses, more.losses)
+    np.testing.assert_array_equal(straight.lrs, more.lrs)
 
 
 def test_checkpoint_holds_only_safetensors_and_json(small_pairs, tmp_path: Path) -> None:
