@@ -1,5 +1,6 @@
 """The plant commands as a user runs them: output files, fixed JSON keys, clear errors."""
 
+import dataclasses
 import json
 import subprocess
 import sys
@@ -9,11 +10,18 @@ import pytest
 from typer.testing import CliRunner
 
 from endoservo.cli import app
-from endoservo.plant.fit import simulate_recording
+from endoservo.plant.fit import PHYSICS_BOUNDS, simulate_recording
 from endoservo.plant.profiles import load_profile
 from endoservo.plant.recordings import Recording
 
 ROW_KEYS = {"bend_deg", "joint", "hysteresis_size_deg", "rmse_deg"}
+# The CSV holds angles to 1e-6 deg: a recording of a profile, predicted by the same profile,
+# differs only by that rounding (rmse about 3e-7 deg). Predicting at 91° instead of the
+# recording's 90° already costs 0.07 deg.
+SAME_PROFILE_RMSE_DEG = 1e-5
+# A fit started at the truth may only take steps that lower the cost, and at the truth the
+# cost is that rounding alone: the fitted parameters moved by at most 1.1e-6 (relative).
+FIT_AT_TRUTH_REL_TOL = 1e-4
 runner = CliRunner()
 
 
@@ -52,7 +60,7 @@ def test_predict_reproduces_a_recording_of_the_same_profile(tmp_path):
     (row,) = json.loads(out.read_text())
     assert ROW_KEYS | {"recording"} <= set(row)
     assert row["recording"] == "bend_090.csv" and row["joint"] == 1
-    assert row["rmse_deg"] < 0.05
+    assert row["rmse_deg"] < SAME_PROFILE_RMSE_DEG
 
 
 def test_fit_writes_a_loadable_profile(tmp_path):
@@ -61,10 +69,19 @@ def test_fit_writes_a_loadable_profile(tmp_path):
     invoke("plant", "fit", *recs, "--bend-deg", "0", "--bend-deg", "180", "--profile",
            "recorded", "--global-samples", "0", "--local-starts", "1", "--max-evaluations",
            "3", "--no-bouc-wen", "--out", str(prof), "--json", str(rows))  # fmt: skip
-    assert load_profile(prof).plant.n_joints == 2
+    fitted, truth = load_profile(prof).plant, load_profile("recorded").plant
+    assert fitted.n_joints == 2
     data = json.loads(rows.read_text())
     assert {r["recording"] for r in data} == {"b0.csv", "b180.csv"}
-    assert all(r["rmse_deg"] < 0.05 for r in data)  # started at the truth
+    assert all(r["rmse_deg"] < SAME_PROFILE_RMSE_DEG for r in data)  # started at the truth
+    # It stays at the truth; everything it does not fit is copied from the base profile.
+    for name in PHYSICS_BOUNDS:
+        assert getattr(fitted.tendon, name) == pytest.approx(
+            getattr(truth.tendon, name), rel=FIT_AT_TRUTH_REL_TOL
+        ), name
+    at_truth = {name: getattr(truth.tendon, name) for name in PHYSICS_BOUNDS}
+    unfitted = dataclasses.replace(fitted.tendon, **at_truth)
+    assert dataclasses.replace(fitted, tendon=unfitted) == truth
 
 
 def test_loop_writes_one_plot_per_bend(tmp_path):

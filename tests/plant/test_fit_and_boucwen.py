@@ -83,12 +83,29 @@ def test_bouc_wen_plant_protocol_and_step_equals_simulate():
     np.testing.assert_allclose(steps, whole, atol=1e-10)
 
 
+def bouc_wen_invariants(p: BoucWenParams) -> np.ndarray:
+    """What the output determines: h → λh maps (A, β, γ, β_s) to (A/λ, βλ^(n−1), γλ^(n−1),
+    β_s·λ) without changing θ_out, so only α, n, β_s·A, β/γ and the saturated output
+    β_s·h* = β_s·(A/(β + γ))^(1/n) are identifiable."""
+    h_sat = (p.a / (p.beta + p.gamma)) ** (1.0 / p.n)
+    return np.array([p.alpha, p.n, p.beta_s * p.a, p.beta / p.gamma, p.beta_s * h_sat])
+
+
 def test_bouc_wen_fit_recovers_its_own_output():
     truth = BoucWenParams(a=0.05, beta=0.03, gamma=0.02, n=1.5, alpha=1.0, beta_s=10.0)
-    t = 0.025 * np.arange(1, 241)
+    # On the fit's time base: at rest (θ = 0) at the first sample, here t = 0 where θ_d = 0,
+    # then 1 kHz steps. (Stepping the truth from before the first sample would leave a
+    # residual there that no parameter can remove: 1° at 50 sin, an rmse floor of 0.064°.)
+    t = 0.025 * np.arange(240)
     desired = 50.0 * np.sin(2 * np.pi * 0.25 * t)
-    th = np.interp(np.arange(0.001, t[-1], 0.001), t, desired)
-    out, _ = bouc_wen_response(th, truth)
-    measured = np.interp(t, np.arange(0.001, t[-1], 0.001), out)
+    fine = t[0] + 0.001 * np.arange(1, round((t[-1] - t[0]) / 0.001) + 1)
+    out, _ = bouc_wen_response(np.interp(fine, t, desired), truth)
+    measured = np.interp(t, fine, out, left=0.0)
     fit = fit_bouc_wen(Recording("bw", t, desired, measured), 0.0)
-    assert fit.fit.rmse_deg < 0.5
+    # The data are the model's exact output, so the truth's residual is 0 and least
+    # squares converges to it quadratically: measured rmse 2e-14 deg, invariants to 4e-15.
+    # Data shifted by one 1 ms step fit no better than 0.013 deg.
+    assert fit.fit.rmse_deg < 1e-6
+    np.testing.assert_allclose(bouc_wen_invariants(fit.params), [1.0, 1.5, 0.5, 1.5, 10.0],
+                               rtol=1e-6)  # fmt: skip
+    np.testing.assert_allclose(bouc_wen_invariants(truth), [1.0, 1.5, 0.5, 1.5, 10.0], rtol=1e-12)

@@ -12,7 +12,7 @@ from scipy.optimize import minimize
 from endoservo.experiments.metrics import loop_area_deg2, loop_width_deg
 from endoservo.experiments.plant_sweep import run_open_loop
 from endoservo.experiments.trajectories import SineTrajectory
-from endoservo.kinematics import motors_from_joint_deg
+from endoservo.kinematics import KinematicsConfig, motors_from_joint_deg
 from endoservo.plant import physics
 from endoservo.plant.config import (
     EncoderConfig,
@@ -25,9 +25,14 @@ from endoservo.plant.profiles import load_profile
 from endoservo.plant.tsm import TendonSheathPlant
 
 CAPSTAN_REL_TOL = 0.01  # the issue's 1 %
+# Against the discrete capstan the kernel is off only by its explicit capacities (tensions
+# at the start of each step lag the ramp by one step): 4e-6 to 1e-5 here. A capacity taken
+# from one side's tension instead of the mean costs 9e-4 to 2.3e-2.
+DISCRETE_CAPSTAN_REL_TOL = 1e-4
 DEAD_ZONE_REL_TOL = 0.03  # discretisation with 48 elements
 DEAD_ZONE_MOTION_DEG = 1e-3  # the joint counts as moving beyond this
 QP_TOL = 1e-6
+LOOP_WIDTH_SLACK = 0.005  # binning of the loop-width metric, on top of its 1/cos(θ/2) bound
 
 IDEAL_MOTOR = MotorConfig(counts_per_rev=0, time_constant_s=0.0, max_speed_deg_s=1e4)
 IDEAL_ENCODER = EncoderConfig(counts_per_rev=0)
@@ -109,6 +114,9 @@ def test_full_slip_transmission_is_capstan(bend_deg):
     phi = total_bend_rad(cfg.tendon, bend_deg)
     expected = physics.capstan_transmission(0.15, phi)
     assert ta[-1] / ta[0] == pytest.approx(expected, rel=CAPSTAN_REL_TOL)
+    # The kernel's own discretisation: n = N - 1 frictional nodes of Φ/n each.
+    discrete = physics.discrete_capstan_transmission(0.15, phi, cfg.tendon.n_elements - 1)
+    assert ta[-1] / ta[0] == pytest.approx(discrete, rel=DISCRETE_CAPSTAN_REL_TOL)
     # The pulling tendon is slipping along its whole length.
     assert np.all(plant._slip[0, : cfg.tendon.n_elements - 1] == 1)
 
@@ -152,6 +160,46 @@ def test_dead_zone_after_reversal_matches_derivation():
     assert measured_deg == pytest.approx(predicted_deg, rel=DEAD_ZONE_REL_TOL)
 
 
+@pytest.mark.parametrize("bend_deg", [0.0, 90.0, 180.0])
+def test_loop_width_is_twice_the_antagonistic_backlash(bend_deg):
+    """The steady loop of a frictional antagonistic pair is a backlash of width 2ε.
+
+    `antagonistic_backlash_deg` assumes no backbone spring, both tendons in full slip and
+    small angles: equal moment arms d at the joint (so both carry the same distal tension)
+    and equal and opposite stretches ±d·ε. The rolling joint's arms are
+    d·cos(θ/2) ∓ (R − B)·sin(θ/2); with the default R − B = d the arms differ by a
+    fraction ≈ θ at θ = ±ε, which unbalances the distal tensions and narrows the loop by
+    6-8 % here (a first-order effect outside the closed form). So the wire holes sit at
+    the rolling surface (R − B = 1 µm): a pulley of arm d·cos(θ/2).
+    """
+    amp_deg = 20.0  # well beyond the dead zone 2ε (at most 8.4°): both tendons in full slip
+    cfg = dataclasses.replace(
+        one_joint(
+            friction_coefficient=0.2,
+            routing_bend_deg=90.0,
+            tendon_ea_n=2e4,
+            backbone_stiffness_nmm_per_rad=0.0,
+            n_elements=32,
+        ),
+        kinematics=KinematicsConfig(rolling_radius_mm=2.5, hole_height_mm=2.499),
+    )
+    t = cfg.tendon
+    traj = SineTrajectory(amplitude_deg=(amp_deg,), offset_deg=(0.0,), phase_deg=(0.0,),
+                          periods=3)  # fmt: skip
+    run = run_open_loop(cfg, bend_deg, traj)
+    width = loop_width_deg(run.theta_d_deg[:, 0], run.theta_deg[:, 0], run.evaluated)
+    eps = physics.antagonistic_backlash_deg(
+        t.pretension_n, t.friction_coefficient, total_bend_rad(t, bend_deg),
+        t.compliance_mm_per_n, cfg.kinematics.hole_offset_mm,
+    )  # fmt: skip
+    # Exact at θ = 0. Elsewhere the full-slip stretch d·cos(θ/2)·(θ_d − θ) is the same,
+    # so the gap is 2ε/cos(θ/2), and the metric takes the widest bin, out to the 95th
+    # percentile of θ_d (< amp): 2ε <= width <= 2ε/cos(amp/2), +1.5 % at 20°. The 0.5 %
+    # slack is for the θ_d binning (measured widths: 1.004-1.010 × 2ε).
+    widest = 2.0 * eps / math.cos(math.radians(amp_deg) / 2.0)
+    assert 2.0 * eps * (1.0 - LOOP_WIDTH_SLACK) <= width <= widest * (1.0 + LOOP_WIDTH_SLACK)
+
+
 def test_no_friction_no_hysteresis():
     cfg = one_joint(
         friction_coefficient=0.0, tendon_ea_n=6000.0, backbone_stiffness_nmm_per_rad=4.0
@@ -189,14 +237,20 @@ def test_loop_area_grows_monotonically_with_bend():
     assert np.all(np.diff(areas, axis=0) > 0), areas
 
 
+def assert_same_trajectory(a, b):
+    for name in ("theta_deg", "tension_n", "motor_deg"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+
+
 def test_deterministic_and_resettable():
-    cfg = PlantConfig()
-    cmd = SineTrajectory(periods=2).sample(cfg.dt_s)[1][:3000]
+    cfg = load_profile("paper").plant  # a joint that moves (the default tendon does not)
+    cmd = SineTrajectory(periods=2).sample(cfg.dt_s)[1][:6000]
     p1, p2 = TendonSheathPlant(cfg, 90.0), TendonSheathPlant(cfg, 90.0)
-    a = p1.simulate(cmd).theta_deg
-    np.testing.assert_array_equal(a, p2.simulate(cmd).theta_deg)
+    a = p1.simulate(cmd)
+    assert np.ptp(a.theta_deg, axis=0).min() > 10.0
+    assert_same_trajectory(a, p2.simulate(cmd))
     p1.reset()
-    np.testing.assert_array_equal(a, p1.simulate(cmd).theta_deg)
+    assert_same_trajectory(a, p1.simulate(cmd))
 
 
 def test_snapshot_restore_continues_exactly():
@@ -216,13 +270,17 @@ def test_snapshot_restore_continues_exactly():
 
 
 def test_step_equals_simulate():
-    cfg = PlantConfig()
-    cmd = SineTrajectory(periods=2).sample(cfg.dt_s)[1][:500]
-    whole = TendonSheathPlant(cfg, 45.0).simulate(cmd)
+    cfg = load_profile("paper").plant  # a joint that moves (the default tendon does not)
+    cmd = SineTrajectory(periods=2).sample(cfg.dt_s)[1][:6000]
+    ref = TendonSheathPlant(cfg, 45.0)
+    whole = ref.simulate(cmd)
+    assert np.ptp(whole.theta_deg, axis=0).min() > 10.0
     p = TendonSheathPlant(cfg, 45.0)
-    steps = np.array([p.step(c).theta_deg for c in cmd])
-    np.testing.assert_allclose(steps, whole.theta_deg, atol=1e-12)
-    assert p.solver_stats["fallbacks"] == 0
+    readings = [p.step(c) for c in cmd]
+    np.testing.assert_array_equal(np.array([r.theta_deg for r in readings]), whole.theta_deg)
+    np.testing.assert_array_equal(np.array([r.motor_deg for r in readings]), whole.motor_deg)
+    # The same solver path step by step (fallback steps included, if any).
+    assert p.solver_stats == ref.solver_stats
 
 
 def test_encoder_quantises_to_400_counts():
