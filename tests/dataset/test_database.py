@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -149,3 +150,14 @@ def test_paper_datasets_ranges_and_balance(built: tuple[Path, dbmod.Database]) -
 def test_config_rejects_bad_values(kwargs: dict[str, object], match: str) -> None:
     with pytest.raises(EndoservoError, match=match):
         DatabaseConfig(**kwargs)  # type: ignore[arg-type]
+
+
+def test_a_background_file_enters_the_hash_by_its_bytes(tmp_path: Path) -> None:
+    """A photo replaced at the same path must not reuse the database of the old one."""
+    photo = tmp_path / "bg.png"
+    cv2.imwrite(str(photo), np.full((48, 64, 3), (40, 60, 180), np.uint8))
+    cfg = dbmod.DatabaseConfig(backgrounds=(str(photo),))
+    first = cfg.config_hash()
+    assert cfg.config_hash() == first  # deterministic
+    cv2.imwrite(str(photo), np.full((48, 64, 3), (40, 180, 60), np.uint8))
+    assert cfg.config_hash() != first

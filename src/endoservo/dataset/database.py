@@ -177,11 +177,25 @@ class DatabaseConfig:
         return json.loads(json.dumps(d, default=str))
 
     def config_hash(self) -> str:
-        """First 16 hex digits of the SHA-256 of the canonical JSON of this config."""
-        text = json.dumps(
-            {"format": DATABASE_FORMAT, "version": _FORMAT_VERSION, "config": self.to_dict()},
-            sort_keys=True,
-        )
+        """First 16 hex digits of the SHA-256 of the canonical JSON of this config.
+
+        A background given as an image path enters by the SHA-256 of the file's bytes
+        too, so a photo replaced at the same path (or a relative path that now names
+        another file) gives another hash and the cached database is not reused.
+        """
+        record: dict[str, Any] = {
+            "format": DATABASE_FORMAT,
+            "version": _FORMAT_VERSION,
+            "config": self.to_dict(),
+        }
+        files = {
+            str(b): hashlib.sha256(Path(b).read_bytes()).hexdigest()
+            for b in self.backgrounds
+            if str(b) not in BUILTIN_BACKGROUNDS
+        }
+        if files:  # (built-in backgrounds are generated from the config alone)
+            record["background_sha256"] = files
+        text = json.dumps(record, sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
 
