@@ -118,14 +118,36 @@ def test_flipped_byte_is_refused(saved) -> None:
         load_model(path)
 
 
-def test_truncated_file_without_checksum_is_refused(saved) -> None:
+def test_truncated_file_is_refused(saved) -> None:
     path, _ = saved
-    record = json.loads((path / "model.json").read_text())
-    del record["weights_sha256"]
-    (path / "model.json").write_text(json.dumps(record))
     blob = (path / "model.safetensors").read_bytes()
     (path / "model.safetensors").write_bytes(blob[:100])
-    with pytest.raises(EndoservoError, match="is corrupted: not a valid safetensors file"):
+    with pytest.raises(EndoservoError, match="corrupted"):
+        load_model(path)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "match"),
+    [
+        ("weights_sha256", None, r"weights_sha256=None; valid: 64 lowercase hex digits"),
+        ("weights_sha256", "abc", r"weights_sha256='abc'; valid: 64 lowercase hex digits"),
+        ("weights_file", "../model.safetensors", r"weights_file='\.\./model\.safetensors'"),
+        ("weights_file", "/etc/passwd", r"weights_file='/etc/passwd'; valid: a file name"),
+    ],
+)
+def test_a_record_must_vouch_for_its_weights_inside_its_directory(
+    saved, field: str, value: object, match: str
+) -> None:
+    """An intact weights file is still refused when its JSON drops the checksum or points
+    outside the model's directory."""
+    path, _ = saved
+    record = json.loads((path / "model.json").read_text())
+    if value is None:
+        del record[field]
+    else:
+        record[field] = value
+    (path / "model.json").write_text(json.dumps(record))
+    with pytest.raises(EndoservoError, match=match):
         load_model(path)
 
 

@@ -12,7 +12,7 @@ import torch
 
 from endoservo import parallel
 from endoservo.dataset import Database, DatabaseConfig, build_database
-from endoservo.embedding import SiameseConfig, TrainConfig
+from endoservo.embedding import SiameseConfig, TrainConfig, load_model, save_model
 from endoservo.errors import EndoservoError
 from endoservo.estimation import FourNetworkEstimator, PoseEstimate, train_estimator
 from endoservo.estimation.estimator import _GridLine, parabola_vertex_deg, training_jobs
@@ -201,6 +201,38 @@ def test_load_missing_or_corrupt(
     trained[1].save(d)
     shutil.rmtree(d / "theta2_2")
     with pytest.raises(EndoservoError, match="does not exist"):
+        FourNetworkEstimator.load(d)
+
+
+def test_a_directory_mixing_two_saves_is_refused(
+    trained: tuple[Database, FourNetworkEstimator, Path],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    est = trained[1]
+    d = tmp_path / "est"
+    est.save(d)
+    # Another estimator's θ2 net, consistent with its own model.json, put in its place.
+    other = est.theta2_nets[1]
+    with torch.no_grad():
+        other_copy = type(other)(other.config)
+        other_copy.load_state_dict(other.state_dict())
+        next(other_copy.parameters()).add_(0.01)
+    save_model(d / "theta2_2", other_copy)
+    load_model(d / "theta2_2")  # the net alone is valid
+    with pytest.raises(EndoservoError, match=r"theta2_2 is not the net .* mixes two saves"):
+        FourNetworkEstimator.load(d)
+    # A save over an existing estimator that dies after the nets leaves no record to trust.
+    est.save(d)
+    import endoservo.estimation.estimator as estmod
+
+    def die(*args: object, **kwargs: object) -> None:
+        raise RuntimeError("killed while writing the features")
+
+    monkeypatch.setattr(estmod, "write_bytes_atomic", die)
+    with pytest.raises(RuntimeError, match="killed"):
+        est.save(d)
+    with pytest.raises(EndoservoError, match=r"estimator\.json"):
         FourNetworkEstimator.load(d)
 
 

@@ -6,7 +6,7 @@ it resumably; ``save_model`` / ``load_model`` store it as safetensors + JSON; an
 ``embed_masks`` turns bool masks into float32 features for retrieval.
 """
 
-from endoservo.embedding.checkpoint import load_model, save_model
+from endoservo.embedding.checkpoint import load_model, save_model, saved_weights_sha256
 from endoservo.embedding.loss import ContrastiveLoss, contrastive_loss, l2_penalty, pair_distance
 from endoservo.embedding.model import (
     Branch,
@@ -34,5 +34,6 @@ __all__ = [
     "masks_to_tensor",
     "pair_distance",
     "save_model",
+    "saved_weights_sha256",
     "train_siamese",
 ]

@@ -22,6 +22,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +43,7 @@ __all__ = [
     "pack_state",
     "save_model",
     "save_tensors",
+    "saved_weights_sha256",
     "unpack_state",
 ]
 
@@ -287,8 +289,8 @@ def load_model(
             f"architecture mismatch: the model in {directory} has config {config}, "
             f"expected {expected_config}"
         )
-    weights_path = directory / str(record.get("weights_file", _WEIGHTS))
-    tensors = load_tensors(weights_path, record.get("weights_sha256"))
+    weights_path = directory / _weights_file(record, directory / _META)
+    tensors = load_tensors(weights_path, saved_weights_sha256(directory, record))
     header_arch = _header(weights_path).get("architecture_hash")
     if header_arch != arch:
         raise EndoservoError(
@@ -301,6 +303,41 @@ def load_model(
     model.eval()
     metadata = record.get("metadata", {})
     return model, metadata if isinstance(metadata, dict) else {}
+
+
+def _weights_file(record: dict[str, Any], where: Path) -> str:
+    """The weights file named by a model record: a plain file name inside its directory."""
+    name = record.get("weights_file", _WEIGHTS)
+    if not isinstance(name, str) or not name or Path(name).name != name or name in (".", ".."):
+        raise EndoservoError(
+            f"{where} is corrupted: weights_file={name!r}; valid: a file name in its directory"
+        )
+    return name
+
+
+def saved_weights_sha256(path_dir: str | Path, record: dict[str, Any] | None = None) -> str:
+    """The SHA-256 of the weights that a saved model's ``model.json`` vouches for.
+
+    Parameters
+    ----------
+    path_dir
+        A directory written by :func:`save_model`.
+    record
+        Its ``model.json``, if already read.
+
+    Raises
+    ------
+    EndoservoError
+        If ``model.json`` is missing or has no valid ``weights_sha256``.
+    """
+    meta = Path(path_dir) / _META
+    record = read_json(meta, "model metadata (model.json)") if record is None else record
+    sha = record.get("weights_sha256")
+    if not isinstance(sha, str) or re.fullmatch(r"[0-9a-f]{64}", sha) is None:
+        raise EndoservoError(
+            f"{meta} is corrupted: weights_sha256={sha!r}; valid: 64 lowercase hex digits"
+        )
+    return sha
 
 
 def _load_state_strict(

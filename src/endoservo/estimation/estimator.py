@@ -33,7 +33,10 @@ A directory holding ``theta1/`` and ``theta2_<k>/`` (each a
 :func:`~endoservo.embedding.save_model` directory: safetensors + JSON),
 ``features.safetensors`` (the precomputed CAD features and labels of every net) and
 ``estimator.json`` (format, version, splits, margin, segmentation config, index backend,
-``subgrid``, image size and the SHA-256 of the features file).
+``subgrid``, image size, and the SHA-256 of the features file and of each net's weights).
+``save`` removes an existing ``estimator.json`` first and writes it last, so a save
+interrupted over an earlier estimator leaves a directory that ``load`` refuses, never a
+mix of two saves.
 """
 
 from __future__ import annotations
@@ -67,6 +70,7 @@ from endoservo.embedding import (
     embed_masks,
     load_model,
     save_model,
+    saved_weights_sha256,
     train_siamese,
 )
 from endoservo.errors import EndoservoError, check_int, check_positive
@@ -370,8 +374,13 @@ class FourNetworkEstimator:
     def save(self, path_dir: str | Path) -> Path:
         """Write the estimator to ``path_dir`` (see the module docstring); returns it."""
         directory = Path(path_dir)
+        # The record is written last and vouches for every file: until then a directory
+        # being overwritten holds no record, so an interrupted save is never loaded.
+        (directory / _META).unlink(missing_ok=True)
+        nets_sha256 = []
         for name, net in zip(self._net_dirs(), (self.theta1_net, *self.theta2_nets), strict=True):
             save_model(directory / name, net, metadata={"estimator_net": name})
+            nets_sha256.append(saved_weights_sha256(directory / name))
         data = st_save({k: np.ascontiguousarray(v) for k, v in self.features.items()})
         write_bytes_atomic(directory / _FEATURES, data)
         record = {
@@ -386,6 +395,7 @@ class FourNetworkEstimator:
             "subgrid": self.subgrid,
             "segmentation": asdict(self.segmentation),
             "features_sha256": hashlib.sha256(data).hexdigest(),
+            "nets_sha256": nets_sha256,
         }
         write_json_atomic(directory / _META, record)
         return directory
@@ -407,7 +417,19 @@ class FourNetworkEstimator:
             meta, ESTIMATOR_FORMAT, _FORMAT_VERSION, "not a saved estimator"
         )
         try:
-            nets = [load_model(directory / str(name))[0] for name in record["nets"]]
+            names = [str(name) for name in record["nets"]]
+            nets = [load_model(directory / name)[0] for name in names]
+            # Each net's bytes match its own model.json (checked by load_model); the nets
+            # must also be the ones this record was written with (records written before
+            # nets_sha256 existed have no list, and their directories were never
+            # overwritten: the cache saves into a fresh directory).
+            for name, want in zip(names, record.get("nets_sha256", [None] * len(names)),
+                                  strict=True):  # fmt: skip
+                if want is not None and saved_weights_sha256(directory / name) != want:
+                    raise EndoservoError(
+                        f"{directory / name} is not the net {meta} was saved with "
+                        "(SHA-256 mismatch); the directory mixes two saves"
+                    )
             feat_path = directory / _FEATURES
             if not feat_path.is_file():
                 raise EndoservoError(f"{feat_path} does not exist")
