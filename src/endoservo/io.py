@@ -67,6 +67,17 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], None]) ->
     return dest
 
 
+def staging_dir(parent: str | os.PathLike[str], prefix: str) -> Path:
+    """A new empty directory in ``parent`` to build a result in before renaming it into place.
+
+    ``tempfile.mkdtemp`` creates it 0700, and a rename keeps that; this gives it the
+    usual mode (0777 less the umask), so a cache shared between users stays readable.
+    """
+    tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+    os.chmod(tmp, 0o777 & ~_umask())
+    return tmp
+
+
 def ensure_output_dir(path: str | os.PathLike[str], option: str = "--out") -> Path:
     """Create the output directory ``path`` if needed and check that it is writable.
 

@@ -55,7 +55,7 @@ from safetensors.numpy import save as st_save
 
 from endoservo import __version__
 from endoservo.errors import EndoservoError, check_finite, check_int, check_range
-from endoservo.io import read_format_record
+from endoservo.io import read_format_record, staging_dir
 from endoservo.plant.config import EncoderConfig
 from endoservo.scene import BUILTIN_BACKGROUNDS, CadRenderer, EndoscopeRenderer, SceneConfig
 from endoservo.vision import SegmentationConfig, segment
@@ -395,7 +395,7 @@ def build_database(config: DatabaseConfig, root: str | Path, progress: bool = Tr
         except EndoservoError:
             pass  # untrusted: rebuild below and replace it
     root.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".tmp-{key}-", dir=root))
+    tmp = staging_dir(root, f".tmp-{key}-")
     try:
         arrays = _render_all(config, progress)
         xb_sha = _write_tensors(

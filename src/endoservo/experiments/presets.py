@@ -23,7 +23,6 @@ import hashlib
 import json
 import os
 import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,6 +32,7 @@ from endoservo.embedding import SiameseConfig, TrainConfig
 from endoservo.errors import EndoservoError, check_choice, check_positive
 from endoservo.estimation import FourNetworkEstimator, train_estimator
 from endoservo.estimation.estimator import training_jobs
+from endoservo.io import staging_dir
 
 PRESET_NAMES = ("quick", "default", "paper")
 
@@ -178,7 +178,12 @@ def ensure_model(
     root = root or cache_root()
     target = model_dir(preset, root)
     if (target / "estimator.json").is_file():
-        return FourNetworkEstimator.load(target), target, False
+        try:
+            return FourNetworkEstimator.load(target), target, False
+        except EndoservoError as exc:
+            raise EndoservoError(
+                f"the cached model cannot be loaded: {exc}; delete {target} to train it again"
+            ) from None
     db = ensure_database(preset, root, progress)
     ckpt = root / "checkpoints" / target.name
     est = train_estimator(
@@ -191,10 +196,17 @@ def ensure_model(
         jobs=training_jobs(preset.train, len(preset.theta1_splits) + 1) if jobs is None else jobs,
     )
     target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", dir=target.parent))
+    tmp = staging_dir(target.parent, f".{target.name}.")
     try:
         est.save(tmp)
-        os.replace(tmp, target)
+        try:
+            os.replace(tmp, target)
+        except OSError:
+            if not (target / "estimator.json").is_file():
+                raise
+            # another process trained the same model first (the same weights): use theirs
+            shutil.rmtree(tmp, ignore_errors=True)
+            est = FourNetworkEstimator.load(target)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
