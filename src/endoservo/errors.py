@@ -11,6 +11,8 @@ import math
 from collections.abc import Iterable
 from typing import Any
 
+import numpy as np
+
 
 class EndoservoError(ValueError):
     """A user-facing error: bad input, a bad file or a bad configuration."""
@@ -26,6 +28,10 @@ def check_finite(name: str, value: float) -> float:
     value
         The value to check.
     """
+    # float() would take "0.5" and True: a config file's string or boolean is a mistake
+    # that must not pass as a number (or pass here and fail later in the arithmetic).
+    if isinstance(value, str | bytes | bool | np.bool_):
+        raise EndoservoError(f"{name}={value!r} is not a number; expected a finite float")
     try:
         x = float(value)
     except (TypeError, ValueError):

@@ -350,11 +350,14 @@ def test_bench_loop_uses_the_loop_config(cache, tmp_path):
         (["--duration-s", "0"], r"duration_s=0.0 s is out of range; valid: 0.01 s to 3600 s"),
         (["--duration-s", "nan"], r"duration_s=nan is not finite"),
         (["--loop-config", "FILE"], "is corrupted: the loop config is not valid JSON"),
+        (["--loop-config", "RATE"], r"control_rate_hz=500 does not match the plant's dt_s"),
     ],
 )
 def test_bench_loop_bad_input_fails_before_the_model_is_loaded(tmp_path, extra, match):
     (tmp_path / "FILE").write_text("not JSON")
-    args = [a.replace("FILE", str(tmp_path / "FILE")) for a in extra]
+    (tmp_path / "RATE").write_text(json.dumps({"control_rate_hz": 500}))
+    args = [a.replace("FILE", str(tmp_path / "FILE")).replace("RATE", str(tmp_path / "RATE"))
+            for a in extra]  # fmt: skip
     with pytest.raises(EndoservoError, match=match):
         runner.invoke(
             app, ["bench", "loop", "--model", str(tmp_path / "no-model"), *args],

@@ -71,6 +71,13 @@ def test_keys_override_the_defaults_and_nested_objects_override_in_part():
         ({"vision_rate_hz": "fast"}, r"vision_rate_hz='fast' is not a number"),
         ({"latency_s": 0.5}, r"latency_s=0.5 is out of range"),
         ({"observe_vision": "no"}, r"observe_vision='no' is not a bool"),
+        # Numbers written as strings or booleans are refused at load, not mid-run.
+        ({"frame_drop_probability": "0.5"}, r"frame_drop_probability='0.5' is not a number"),
+        ({"vision_rate_hz": "30"}, r"vision_rate_hz='30' is not a number"),
+        ({"pid": {"min_confidence": "0.5"}}, r"pid: min_confidence='0.5' is not a number"),
+        ({"pid": {"min_confidence": True}}, r"pid: min_confidence=True is not a number"),
+        ({"pid": {"kp": [0.3, True]}}, r"pid: kp=\(0.3, True\) must be a tuple with one number"),
+        ({"adaptive_ff": {"adaptation_rate_per_s": "1"}}, r"adaptation_rate_per_s='1' is not a"),
     ],
 )
 def test_bad_keys_and_values_are_named(data, match):
@@ -105,6 +112,12 @@ def test_load_errors_name_the_file(tmp_path, content, match):
         path.write_text(content)
     with pytest.raises(EndoservoError, match=match):
         load_loop_config(path)
+
+
+def test_check_plant_names_a_control_rate_that_is_not_the_plants():
+    ClosedLoopConfig().check_plant(2, 0.001)
+    with pytest.raises(EndoservoError, match=r"control_rate_hz=500 does not match .*0.001 s"):
+        ClosedLoopConfig(control_rate_hz=500.0).check_plant(2, 0.001)
 
 
 def test_check_joints_names_the_gains_of_another_plant():

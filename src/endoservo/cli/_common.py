@@ -28,9 +28,9 @@ LoopConfigOpt = Annotated[
 ]
 
 
-def loop_config(path: Path | None, n_joints: int) -> ClosedLoopConfig:
+def loop_config(path: Path | None, n_joints: int, dt_s: float) -> ClosedLoopConfig:
     """The closed-loop settings of ``--loop-config`` (the defaults without one), checked
-    against the plant's ``n_joints``.
+    against the plant's ``n_joints`` and time step ``dt_s`` (s) before any work.
 
     The command, not the file, chooses the compensator, the seed and ``observe_vision``:
     they are reset to their defaults here, so a file copied from a run's ``config.json``
@@ -50,7 +50,7 @@ def loop_config(path: Path | None, n_joints: int) -> ClosedLoopConfig:
         observe_vision=default.observe_vision,
     )
     try:
-        config.check_joints(n_joints)
+        config.check_plant(n_joints, dt_s)
     except EndoservoError as exc:
         raise EndoservoError(f"--loop-config={path}: {exc}") from None
     return config

@@ -86,7 +86,7 @@ def bench_loop(
     # Bad input fails before the model is loaded (or trained).
     check_range("duration_s", duration_s, *DURATION_RANGE_S, " s")
     plant = TendonSheathPlant(load_profile("paper").plant, 180.0)
-    config = loop_config(loop_config_path, plant.n_joints)
+    config = loop_config(loop_config_path, plant.n_joints, plant.dt_s)
     est, _ = pose.load_estimator(model, preset)
     renderer = EndoscopeRenderer(SceneConfig(), background="colon", seed=0)
     # The estimator gets as many torch threads as in `experiment` and `run`.

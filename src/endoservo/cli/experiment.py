@@ -81,7 +81,7 @@ def experiment(
     check_choice("compensator", compensator, COMPENSATORS)
     check_sheath_bend_deg(sheath_deg, "sheath_deg")
     prof = load_profile(profile)
-    base = loop_config(loop_config_path, prof.plant.n_joints)
+    base = loop_config(loop_config_path, prof.plant.n_joints, prof.plant.dt_s)
     load_background(background)  # a bad name or file fails now, not after the model is built
     ensure_output_dir(out)
     dt = prof.plant.dt_s

@@ -95,7 +95,7 @@ def run(
     start = time.perf_counter()
     pose_preset = get_preset(preset)
     prof = load_profile(profile)
-    base = loop_config(loop_config_path, prof.plant.n_joints)
+    base = loop_config(loop_config_path, prof.plant.n_joints, prof.plant.dt_s)
     loop = LOOP[preset]
     traj = SineTrajectory(periods=loop["periods"])
     config = {

@@ -190,6 +190,19 @@ class ClosedLoopConfig:
         """The camera's schedule (with the configured latency)."""
         return make_schedule(self.control_rate_hz, self.vision_rate_hz, self.latency_s or 0.0)
 
+    def check_control_rate(self, dt_s: float) -> None:
+        """Raise unless the control rate is the plant's, ``1 / dt_s``."""
+        if abs(dt_s * self.control_rate_hz - 1.0) > 1e-6:
+            raise EndoservoError(
+                f"control_rate_hz={self.control_rate_hz:g} does not match the plant's "
+                f"dt_s={dt_s:g} s; valid: control_rate_hz = 1/dt_s"
+            )
+
+    def check_plant(self, n_joints: int, dt_s: float) -> None:
+        """:meth:`check_joints` and :meth:`check_control_rate` for a plant, at once."""
+        self.check_joints(n_joints)
+        self.check_control_rate(dt_s)
+
     def check_joints(self, n_joints: int) -> None:
         """Raise unless every set of gains and of joint limits is for ``n_joints`` joints.
 
@@ -469,11 +482,7 @@ def run_closed_loop(
     t_s, theta_d = check_trajectory(trajectory, plant)
     n_ticks, n_j = theta_d.shape
     schedule = config.schedule()
-    if abs(plant.dt_s * schedule.control_rate_hz - 1.0) > 1e-6:
-        raise EndoservoError(
-            f"control_rate_hz={schedule.control_rate_hz:g} does not match the plant's "
-            f"dt_s={plant.dt_s:g} s; valid: control_rate_hz = 1/dt_s"
-        )
+    config.check_control_rate(plant.dt_s)
     has_vision = camera is not None and estimator is not None
     name = config.compensator
     if name in VISION_COMPENSATORS and not has_vision:
