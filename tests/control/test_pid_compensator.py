@@ -236,3 +236,22 @@ def test_invalid_pid_config_is_rejected(kwargs, match):
 def test_invalid_joint_limits_are_rejected(kwargs, match):
     with pytest.raises(EndoservoError, match=match):
         JointLimits(**kwargs)
+
+
+def test_a_jittering_latency_does_not_change_the_integral():
+    """Frames captured every period but delivered 6-20 ticks later: each one is still one
+    period of the integral, Ki·h·e with h the capture interval (closed form N·Ki·P·dt·e)."""
+    c = pid(kp=(0.0, 0.0), ki=(1.0, 1.0), limit_deg=(90.0, 90.0))
+    rng = np.random.default_rng(4)
+    frames = 300
+    for n in range(frames):
+        capture = n * P
+        delivery = capture + int(rng.integers(6, 21))
+        assert c.update(delivery, np.array([1.0, 1.0]), np.zeros(2), 1.0, captured_tick=capture)
+    np.testing.assert_allclose(c.integrator_deg, frames * H_S * 1.0, rtol=1e-12)
+    # Timed by delivery instead, the short gaps shrink h and the long ones are capped.
+    d = pid(kp=(0.0, 0.0), ki=(1.0, 1.0), limit_deg=(90.0, 90.0))
+    rng = np.random.default_rng(4)
+    for n in range(frames):
+        d.update(n * P + int(rng.integers(6, 21)), np.array([1.0, 1.0]), np.zeros(2), 1.0)
+    assert d.integrator_deg[0] < 0.95 * frames * H_S

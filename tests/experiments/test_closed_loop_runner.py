@@ -54,6 +54,26 @@ def test_measured_latency_follows_the_estimator_wall_time(plant):
     np.testing.assert_array_equal(lag, expected)
 
 
+def test_the_compensator_is_told_when_each_delivered_frame_was_captured(plant):
+    """With a measured latency (which can jitter), update() gets each frame's capture tick."""
+    cfg = ClosedLoopConfig(latency_s=None)
+    comp = build_compensator(cfg, plant.n_joints)
+    seen: list[tuple[int, int | None]] = []
+    real = comp.update
+
+    def spy(tick, theta_d, measurement, confidence, *, captured_tick=None):
+        seen.append((tick, captured_tick))
+        return real(tick, theta_d, measurement, confidence, captured_tick=captured_tick)
+
+    comp.update = spy  # type: ignore[method-assign]
+    res = run_closed_loop(plant, short(300), cfg, compensator=comp, camera=BlankCamera(),
+                          estimator=SlowEstimator(plant, 0.004))  # fmt: skip
+    pairs = zip(res.delivery_ticks.tolist(), res.capture_ticks.tolist(), strict=True)
+    delivered = [(d, c) for d, c in pairs if d < 300]  # a frame due after the end is not
+    assert seen == delivered and len(delivered) >= 8
+    assert all(d > c for d, c in delivered)  # delivered after the capture, as measured
+
+
 def test_simulated_camera_films_the_plant_state_with_frame_to_frame_velocity(plant):
     renderer = RecordingRenderer()
     cam = SimulatedCamera(renderer, plant, frame_period_s=0.033)

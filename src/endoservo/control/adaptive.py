@@ -186,6 +186,8 @@ class AdaptiveFeedForwardPID:
         theta_d_deg: FloatArray,
         measurement_deg: FloatArray | None,
         confidence: float,
+        *,
+        captured_tick: int | None = None,
     ) -> bool:
         """Update the PID (:meth:`VisionPID.update`), then ε̂ from its new f.
 
@@ -196,7 +198,8 @@ class AdaptiveFeedForwardPID:
             are held, decayed by the hold decay since the previous update.
         """
         pid = self.pid
-        if not pid.update(tick, theta_d_deg, measurement_deg, confidence):
+        if not pid.update(tick, theta_d_deg, measurement_deg, confidence,
+                          captured_tick=captured_tick):  # fmt: skip
             self._eps *= pid.last_hold_decay  # the decay the PID gave f
             return False
         step = self._gamma * pid.last_interval_s * pid.correction_deg * self._sigma

@@ -388,8 +388,11 @@ class Compensator(Protocol):
         theta_d_deg: FloatArray,
         measurement_deg: FloatArray | None,
         confidence: float,
+        *,
+        captured_tick: int | None = None,
     ) -> bool:
-        """Take a measurement θ̂ (J,), deg, delivered at ``tick``; True if it was accepted."""
+        """Take a measurement θ̂ (J,), deg, delivered at ``tick`` of a frame captured at
+        ``captured_tick`` (default ``tick``); True if it was accepted."""
         ...
 
     def command(
@@ -462,7 +465,7 @@ class VisionPID:
         self._e_prev = [0.0] * self._n
         self._des = [0.0] * self._n
         self._last_cmd[:] = np.clip(0.0, self._lo, self._hi)
-        self._last_good_tick: int | None = None
+        self._last_good_sample: int | None = None  # capture tick of the last accepted
         self._last_update_tick: int | None = None
         self._gate_ref: tuple[int, list[float]] | None = None
         self._gate_candidate: tuple[int, list[float]] | None = None
@@ -510,6 +513,8 @@ class VisionPID:
         theta_d_deg: FloatArray,
         measurement_deg: FloatArray | None,
         confidence: float,
+        *,
+        captured_tick: int | None = None,
     ) -> bool:
         """Recompute f from θ_err = θ_d − θ̂ (Eq. 8); hold it if θ̂ is rejected.
 
@@ -523,6 +528,12 @@ class VisionPID:
             The estimate θ̂ (J,), deg, or ``None`` for a lost frame.
         confidence
             The estimate's confidence; below ``min_confidence`` (or NaN) it is rejected.
+        captured_tick
+            The tick at which its frame was captured (default ``tick``). The estimate
+            samples the joint then, so the integrator step h, the derivative's interval
+            and the rate gate's time bound are measured between capture ticks: with a
+            latency that varies from frame to frame the delivery gaps jitter, the capture
+            gaps do not. The hold decay runs from the delivery of the previous update.
 
         Returns
         -------
@@ -536,10 +547,11 @@ class VisionPID:
         e = [float(theta_d_deg[j]) - theta[j] for j in range(n)]
         if not all(math.isfinite(x) for x in e):
             return self._reject(tick)
-        if self._gate_speed > 0.0 and not self._plausible(tick, theta):
+        sample = tick if captured_tick is None else captured_tick
+        if self._gate_speed > 0.0 and not self._plausible(sample, theta):
             return self._reject(tick)
-        last = self._last_good_tick
-        gap = 0.0 if last is None else (tick - last) * self._dt_s
+        last = self._last_good_sample
+        gap = 0.0 if last is None else (sample - last) * self._dt_s
         fresh = last is None or gap > self._fresh_gap_s
         h = self._period_s if fresh else min(gap, self._period_s)
         a = 0.0 if self._tau_d is None or fresh else self._tau_d / (self._tau_d + gap)
@@ -567,8 +579,8 @@ class VisionPID:
             return self._reject(tick)
         self._zs, self._des, self._e_prev = zs, des, e
         self._f[:] = fs
-        self._gate_ref, self._gate_candidate = (tick, theta), None
-        self._last_good_tick = tick
+        self._gate_ref, self._gate_candidate = (sample, theta), None
+        self._last_good_sample = sample
         self._last_update_tick = tick
         self.last_interval_s = h
         self.accepted += 1

@@ -88,6 +88,8 @@ class _OpenLoop:
         theta_d_deg: FloatArray,
         measurement_deg: FloatArray | None,
         confidence: float,
+        *,
+        captured_tick: int | None = None,
     ) -> bool:
         """Measurements are ignored (open loop); returns False."""
         return False

@@ -527,7 +527,7 @@ def run_closed_loop(
     vis_period = vis_sched.period_ticks
     next_obs = 0 if observer is not None else n_ticks
     frame_index = 0
-    pending_tick, pending = -1, None
+    pending_tick, pending, pending_capture = -1, None, -1
     accepted = rejected = overruns = 0
     every = config.progress_every_ticks
     t_start = time.perf_counter()
@@ -590,14 +590,15 @@ def run_closed_loop(
                 if ctrl is vision and ok:
                     frames[-1] = (*frames[-1][:3], True, *frames[-1][4:])
             else:
-                pending_tick, pending = k + lat, m
+                pending_tick, pending, pending_capture = k + lat, m, k
         if k == pending_tick:
-            ok = update(k, theta_d[k], pending.theta_deg, pending.confidence)  # type: ignore[union-attr]
+            ok = update(k, theta_d[k], pending.theta_deg, pending.confidence,  # type: ignore[union-attr]
+                        captured_tick=pending_capture)  # fmt: skip
             accepted += ok
             rejected += not ok
             if ok:
                 frames[-1] = (*frames[-1][:3], True, *frames[-1][4:])
-            pending_tick, pending = -1, None
+            pending_tick, pending, pending_capture = -1, None, -1
         if k == next_obs:
             next_obs += vis_period
             vision_frame(k, reading)
