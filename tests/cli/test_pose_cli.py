@@ -204,13 +204,17 @@ def test_run_quick_writes_the_documented_results_and_reuses_them(cache, tmp_path
     assert (out / "report.md").is_file() and (out / "fig8.png").is_file()
     again = invoke("run", "--preset", "quick", "--out", str(tmp_path / "again"))
     assert "identical run found in the cache" in again
+    reused = json.loads((tmp_path / "again" / "results.json").read_text())
+    assert reused["cached"] and reused["table2"] == results["table2"]
+    report = (tmp_path / "again" / "report.md").read_text()
+    assert f"wall time {reused['wall_time_s'] / 60:.1f} min (cached results)." in report
 
 
 def test_table2_trials_in_parallel_equal_the_serial_ones(cache):
     """Two worker processes give Table II's rows bit for bit (but for the measured
     latency), and the same examples."""
     from endoservo.cli.pose import load_estimator
-    from endoservo.experiments.closed_loop import ClosedLoopConfig
+    from endoservo.experiments.closed_loop import ClosedLoopConfig, sine_evaluation_mask
     from endoservo.experiments.table2 import run_table2
     from endoservo.experiments.trajectories import SineTrajectory
     from endoservo.plant.profiles import load_profile
@@ -234,6 +238,13 @@ def test_table2_trials_in_parallel_equal_the_serial_ones(cache):
     assert np.array_equal(a.theta_hat_deg, b.theta_hat_deg, equal_nan=True)
     assert sorted(labels) == sorted(["none at 90°, trial 1/1", "vision-pid at 90°, trial 1/2",
                                      "vision-pid at 90°, trial 2/2"])  # fmt: skip
+    # The latency pool holds every evaluated frame of both vision trials (same schedule,
+    # no frame lost), and nothing of the open-loop trial.
+    evaluated = sine_evaluation_mask(a.t_s, SineTrajectory(periods=2))[a.capture_ticks]
+    assert 0 < evaluated.sum() < a.capture_ticks.size
+    for table in (serial, parallel):
+        assert table.vision_latency_ms.size == 2 * evaluated.sum()
+        assert (table.vision_latency_ms > 0).all()
 
 
 def test_pose_evaluation_in_parallel_equals_the_serial_one(cache, monkeypatch):

@@ -115,9 +115,9 @@ def run(
         results["cached"] = True
         console.print(f"identical run found in the cache ({cached}); copied to {out}")
         _print_summary(results)
-        write_json_atomic(
-            out / "results.json", {**results, "wall_time_s": time.perf_counter() - start}
-        )
+        results["wall_time_s"] = time.perf_counter() - start
+        write_json_atomic(out / "results.json", results)
+        write_report(results, out)  # says "cached", with this call's wall time
         return
 
     est, model_path = ensure_model(pose_preset, jobs=None)[:2]
@@ -155,8 +155,7 @@ def run(
     figures["fig8"] = plot_fig8(table.examples, loop["bends"], traj, work / "fig8.png").name
     for (bend, comp), res in table.examples.items():
         _write_csv(work / f"timeseries_{comp}_{bend:03.0f}.csv", res.columns())
-    vision = [r for (_, c), r in table.examples.items() if c == "vision-pid"]
-    lat = np.concatenate([r.estimate_ms[~r.dropped] for r in vision]) if vision else np.zeros(0)
+    lat = table.vision_latency_ms
     results = {
         "version": __version__,
         "preset": preset,

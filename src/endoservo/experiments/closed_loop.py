@@ -650,6 +650,15 @@ def _percentile(values: FloatArray, q: float) -> float | None:
     return float(np.percentile(v, q)) if v.size else None
 
 
+def evaluated_latency_ms(result: ClosedLoopResult, evaluated_mask: NDArray[np.bool_]) -> FloatArray:
+    """The estimate wall times (ms) of the frames captured at evaluated ticks, lost ones out."""
+    m = check_evaluated_mask(evaluated_mask, result.t_s)
+    ticks = result.capture_ticks
+    if not ticks.size:
+        return np.zeros(0)
+    return result.estimate_ms[m[ticks] & ~result.dropped]
+
+
 def closed_loop_metrics(
     result: ClosedLoopResult, evaluated_mask: NDArray[np.bool_]
 ) -> list[dict[str, Any]]:
@@ -664,6 +673,7 @@ def closed_loop_metrics(
     m = check_evaluated_mask(evaluated_mask, result.t_s)
     ticks = result.capture_ticks
     in_eval = m[ticks] if ticks.size else np.zeros(0, bool)
+    lat = evaluated_latency_ms(result, m)
     rows: list[dict[str, Any]] = []
     for j in range(result.theta_d_deg.shape[1]):
         d, a = result.theta_d_deg[:, j], result.theta_deg[:, j]
@@ -674,7 +684,6 @@ def closed_loop_metrics(
             if ok.any()
             else None
         )
-        lat = result.estimate_ms[in_eval & ~result.dropped] if ticks.size else np.zeros(0)
         rows.append({
             "compensator": result.config.compensator,
             "joint": j + 1,

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from endoservo.errors import check_int
 from endoservo.experiments.closed_loop import (
@@ -28,6 +29,7 @@ from endoservo.experiments.closed_loop import (
     ClosedLoopConfig,
     ClosedLoopResult,
     closed_loop_metrics,
+    evaluated_latency_ms,
     run_closed_loop,
     sine_evaluation_mask,
 )
@@ -57,6 +59,8 @@ PAPER_TABLE2: dict[tuple[float, str, int], tuple[float, float]] = {
     (270.0, "vision-pid", 1): (8.0, 5.46),
     (270.0, "vision-pid", 2): (12.0, 4.94),
 }
+
+FloatArray = NDArray[np.float64]
 
 #: Frame indices of trial k start at k times this (fresh camera noise per trial).
 TRIAL_FRAME_STRIDE = 100_000
@@ -116,11 +120,14 @@ def run_trial(
 
 @dataclass(frozen=True)
 class Table2Result:
-    """Per-trial rows, the aggregated Table II rows, and one example trial per cell."""
+    """Per-trial rows, the aggregated Table II rows, one example trial per cell, and the
+    estimate wall times (ms) of the evaluated frames of every vision trial (all trials of
+    every vision compensator, in trial order)."""
 
     trial_rows: list[dict[str, Any]]
     rows: list[dict[str, Any]]
     examples: dict[tuple[float, str], ClosedLoopResult]
+    vision_latency_ms: FloatArray
 
 
 def aggregate(trial_rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -223,11 +230,15 @@ def run_table2(
     # Only the metrics of a trial are kept, and its time series when it is its cell's
     # first trial (the example the figures draw).
     cell_rows: list[list[dict[str, Any]]] = [[] for _ in cells]
+    cell_latency: list[FloatArray] = [np.zeros(0) for _ in cells]
     examples: dict[tuple[float, str], ClosedLoopResult] = {}
 
     def record(i: int, res: ClosedLoopResult) -> None:
         bend, comp, k, _ = cells[i]
-        cell_rows[i] = closed_loop_metrics(res, sine_evaluation_mask(res.t_s, trajectory))
+        mask = sine_evaluation_mask(res.t_s, trajectory)
+        cell_rows[i] = closed_loop_metrics(res, mask)
+        if comp in VISION_COMPENSATORS:
+            cell_latency[i] = evaluated_latency_ms(res, mask)
         if k == 0:
             examples[(bend, comp)] = res
         if on_trial is not None:
@@ -250,4 +261,4 @@ def run_table2(
             for r in rows:
                 trial_rows.append({"sheath_deg": bend, "trial": k if needs_camera else copy, **r})
     ordered = {key: examples[key] for key in dict.fromkeys((b, c) for b, c, _, _ in cells)}
-    return Table2Result(trial_rows, aggregate(trial_rows), ordered)
+    return Table2Result(trial_rows, aggregate(trial_rows), ordered, np.concatenate(cell_latency))
