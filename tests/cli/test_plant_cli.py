@@ -139,3 +139,16 @@ def test_narrow_tables_fold_long_column_names_instead_of_cutting_them():
     cells = [[c.strip() for c in line.strip("┃").split("┃")] for line in header]
     joined = ["".join(parts) for parts in zip(*cells, strict=True)]
     assert joined == columns
+
+
+def test_time_series_csv_keeps_every_tick_of_a_long_trial(tmp_path):
+    """Angles are written to 5 significant digits, time to the microsecond: past 100 s,
+    5 digits would write 100.001 and 100.004 s both as 100."""
+    from endoservo.cli.run import _write_csv
+
+    t = 100.0 + 0.001 * np.arange(1, 6)
+    path = tmp_path / "ts.csv"
+    _write_csv(path, {"t_s": t, "theta1_deg": np.full(5, 12.3456789)}, every=1)
+    data = np.genfromtxt(path, delimiter=",", names=True)
+    np.testing.assert_allclose(data["t_s"], t, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(data["theta1_deg"], 12.346)

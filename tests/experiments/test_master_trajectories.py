@@ -52,6 +52,17 @@ def test_master_csv_is_resampled_onto_the_control_grid(tmp_path):
     np.testing.assert_allclose(th[-1], [10.0, 20.0])
 
 
+def test_a_spreadsheet_csv_with_a_byte_order_mark_reads_as_without(tmp_path):
+    text = "t_s,theta1_deg,theta2_deg\n0,0,0\n0.1,10,-20\n"
+    plain = load_master_csv(write(tmp_path, text), dt_s=0.01)
+    p = tmp_path / "excel.csv"
+    p.write_text(text, encoding="utf-8-sig")  # "CSV UTF-8" as spreadsheets export it
+    assert p.read_bytes().startswith(b"\xef\xbb\xbf")
+    bom = load_master_csv(p, dt_s=0.01)
+    np.testing.assert_array_equal(bom[0], plain[0])
+    np.testing.assert_array_equal(bom[1], plain[1])
+
+
 @pytest.mark.parametrize(
     ("text", "match"),
     [

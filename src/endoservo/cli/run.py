@@ -60,9 +60,14 @@ def source_hash() -> str:
 
 
 def _write_csv(path: Path, columns: dict[str, np.ndarray], every: int = 10) -> None:
+    """Every ``every``-th row; angles to 5 significant digits, ``t_s`` to the microsecond
+    (5 digits would merge the ticks of a trial longer than 100 s)."""
     names = list(columns)
     data = np.column_stack([columns[n] for n in names])[::every]
-    lines = [",".join(names)] + [",".join(f"{v:.5g}" for v in row) for row in data]
+    formats = ["{:.6f}" if n == "t_s" else "{:.5g}" for n in names]
+    lines = [",".join(names)] + [
+        ",".join(f.format(v) for f, v in zip(formats, row, strict=True)) for row in data
+    ]
     write_text_atomic(path, "\n".join(lines) + "\n")
 
 

@@ -150,7 +150,8 @@ def load_master_csv(
     if not p.is_file():
         raise EndoservoError(f"master CSV {str(p)!r} does not exist or is not a file")
     try:
-        with p.open(newline="", encoding="utf-8") as fh:
+        # utf-8-sig: a spreadsheet's "CSV UTF-8" export starts with a byte-order mark
+        with p.open(newline="", encoding="utf-8-sig") as fh:
             reader = csv.reader(fh)
             header = tuple(h.strip() for h in next(reader, []))
             rows = [r for r in reader if r and any(c.strip() for c in r)]
