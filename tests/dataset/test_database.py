@@ -161,3 +161,6 @@ def test_a_background_file_enters_the_hash_by_its_bytes(tmp_path: Path) -> None:
     assert cfg.config_hash() == first  # deterministic
     cv2.imwrite(str(photo), np.full((48, 64, 3), (40, 180, 60), np.uint8))
     assert cfg.config_hash() != first
+    photo.unlink()  # gone since the config was made: named, not an OSError traceback
+    with pytest.raises(EndoservoError, match=r"backgrounds\[0\]=.*bg.png' cannot be read"):
+        cfg.config_hash()

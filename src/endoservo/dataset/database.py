@@ -188,11 +188,17 @@ class DatabaseConfig:
             "version": _FORMAT_VERSION,
             "config": self.to_dict(),
         }
-        files = {
-            str(b): hashlib.sha256(Path(b).read_bytes()).hexdigest()
-            for b in self.backgrounds
-            if str(b) not in BUILTIN_BACKGROUNDS
-        }
+        files = {}
+        for i, b in enumerate(self.backgrounds):
+            if str(b) in BUILTIN_BACKGROUNDS:
+                continue
+            try:
+                files[str(b)] = hashlib.sha256(Path(b).read_bytes()).hexdigest()
+            except OSError as exc:
+                raise EndoservoError(
+                    f"backgrounds[{i}]={str(b)!r} cannot be read ({exc.strerror}); "
+                    "valid: an existing image file"
+                ) from None
         if files:  # (built-in backgrounds are generated from the config alone)
             record["background_sha256"] = files
         text = json.dumps(record, sort_keys=True)
