@@ -33,9 +33,10 @@ waiting for the error; the PID corrects whatever the backlash model misses.
 
 Safety. f keeps its own clamp; the total correction is clamped to ±``limit_deg``;
 ε̂ stays in [0, ``max_half_width_deg``]. A non-finite θ_d joint takes σ = 0 (no
-feed-forward, no adaptation) and its last finite command; so no NaN reaches ε̂ or the
-motors. A rejected estimate adapts nothing, and when vision is lost ε̂ decays with the
-PID's own hold decay (:attr:`PIDConfig.hold_decay_s`, from the previous update), as f
+feed-forward, no adaptation), and its command is its last one (NaN) or its joint limit
+(±inf), as :meth:`VisionPID.command` does; so no NaN reaches ε̂ or the motors. A
+rejected estimate adapts nothing, and when vision is lost ε̂ decays with the PID's own
+hold decay (:attr:`PIDConfig.hold_decay_s`, from the previous update), as f
 does: a long outage degrades to the open loop, not to a feed-forward learnt at a bend the
 sheath may no longer have.
 """

@@ -591,8 +591,9 @@ class VisionPID:
     ) -> FloatArray:
         """θ_c = θ_d + f (Eq. 7, f held between updates), clamped to the joint limits.
 
-        A non-finite θ_d is replaced by the joint's last finite command (0 at first), so
-        that the output is always finite.
+        A NaN θ_d joint takes its last command (0 at first) and an infinite one its joint
+        limit, so that the output is always finite (a trial's master trajectory is
+        checked finite before it starts).
         """
         if out is None:
             out = np.empty(self.n_joints)
