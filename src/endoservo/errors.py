@@ -18,6 +18,10 @@ class EndoservoError(ValueError):
     """A user-facing error: bad input, a bad file or a bad configuration."""
 
 
+#: Types that ``float()`` converts but that are never a number in a config: "0.5", true.
+NOT_NUMBERS: tuple[type, ...] = (str, bytes, bool, np.bool_)
+
+
 def check_finite(name: str, value: float) -> float:
     """Return ``value`` as float if it is a finite number, else raise.
 
@@ -30,7 +34,7 @@ def check_finite(name: str, value: float) -> float:
     """
     # float() would take "0.5" and True: a config file's string or boolean is a mistake
     # that must not pass as a number (or pass here and fail later in the arithmetic).
-    if isinstance(value, str | bytes | bool | np.bool_):
+    if isinstance(value, NOT_NUMBERS):
         raise EndoservoError(f"{name}={value!r} is not a number; expected a finite float")
     try:
         x = float(value)

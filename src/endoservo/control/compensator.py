@@ -65,6 +65,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from endoservo.errors import (
+    NOT_NUMBERS,
     EndoservoError,
     check_choice,
     check_finite,
@@ -86,7 +87,7 @@ def _per_joint(name: str, values: tuple[float, ...], n: int | None = None) -> tu
     if isinstance(values, str | bytes):
         raise EndoservoError(f"{name}={values!r} must be a tuple with one number per joint")
     try:
-        if any(isinstance(v, str | bytes | bool) for v in values):
+        if any(isinstance(v, NOT_NUMBERS) for v in values):
             raise TypeError("a string or boolean is not a number")  # float() would take it
         vals = tuple(float(v) for v in values)
     except (TypeError, ValueError):
