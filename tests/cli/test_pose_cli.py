@@ -147,16 +147,35 @@ def test_evaluate_segmentation_user_background(cache, tmp_path):
     [
         (b"not an image at all", "is not a readable image file"),
         (None, "has 1 channel"),
+        ("dir", "is a directory"),
     ],
 )
 def test_estimate_bad_images(cache, tmp_path, content, match):
     path = tmp_path / "bad.png"
     if content is None:
         cv2.imwrite(str(path), np.zeros((20, 20), np.uint8))
+    elif content == "dir":
+        path.mkdir()
     else:
         path.write_bytes(content)
     with pytest.raises(EndoservoError, match=match):
         runner.invoke(app, ["estimate", "--preset", "quick", str(path)], catch_exceptions=False)
+
+
+def test_estimate_reads_an_rgba_png_as_its_colour(cache, tmp_path):
+    rgb_path = frame_file(tmp_path)
+    bgra = cv2.cvtColor(cv2.imread(str(rgb_path)), cv2.COLOR_BGR2BGRA)
+    bgra[..., 3] = np.arange(bgra.shape[1], dtype=np.uint8)[None, :]  # any alpha at all
+    rgba_path = tmp_path / "rgba.png"
+    cv2.imwrite(str(rgba_path), bgra)
+    assert cv2.imread(str(rgba_path), cv2.IMREAD_UNCHANGED).shape[2] == 4
+    rows = []
+    for path in (rgb_path, rgba_path):
+        out = tmp_path / f"{path.stem}.json"
+        invoke("estimate", "--preset", "quick", str(path), "--json", str(out))
+        (row,) = json.loads(out.read_text())
+        rows.append((row["theta1_deg"], row["theta2_deg"], row["confidence"]))
+    assert rows[0] == rows[1]
 
 
 def test_missing_or_corrupt_model_dir(cache, tmp_path):

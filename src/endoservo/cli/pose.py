@@ -89,6 +89,8 @@ def read_image(path: Path) -> np.ndarray:
     """Read an RGB image file, with a clear error for anything else."""
     import cv2
 
+    if path.is_dir():
+        raise EndoservoError(f"image {str(path)!r} is a directory; expected an image file")
     if not path.is_file():
         raise EndoservoError(f"image {str(path)!r} does not exist")
     data = np.fromfile(str(path), dtype=np.uint8)
@@ -97,14 +99,16 @@ def read_image(path: Path) -> np.ndarray:
         raise EndoservoError(f"image {str(path)!r} is not a readable image file")
     if img.size == 0:
         raise EndoservoError(f"image {str(path)!r} is empty")
-    if img.ndim != 3 or img.shape[2] != 3:
-        channels = 1 if img.ndim == 2 else img.shape[2]
+    channels = 1 if img.ndim == 2 else img.shape[2]
+    if channels not in (3, 4):
         raise EndoservoError(
-            f"image {str(path)!r} has {channels} channel(s); valid: a 3-channel colour image"
+            f"image {str(path)!r} has {channels} channel(s); valid: a colour image with 3 "
+            "channels, or 4 (the alpha channel is ignored). The segmentation's colour cue "
+            "needs colour, so a grey image cannot be estimated"
         )
     if img.dtype != np.uint8:
         raise EndoservoError(f"image {str(path)!r} has dtype {img.dtype}; valid: 8-bit")
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB if channels == 3 else cv2.COLOR_BGRA2RGB)
 
 
 def estimate(
