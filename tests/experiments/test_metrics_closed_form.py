@@ -14,9 +14,13 @@ Closed forms (metrics take θ_d = x, θ = y, e = θ_d − θ = x − y):
 * hysteresis size = max e − min e: e = +ε on the sliding ascending branch and −ε on the
   sliding descending one, |e| ≤ ε elsewhere, so size = 2ε, exactly (no sampling error: on
   the sliding branches y = x ∓ ε holds sample by sample).
-* loop width = max over θ_d of (descending − ascending) = (x + ε) − (x − ε) = 2ε wherever
-  both branches slide (|x| < A − 2ε); near the reversals the gap is A − |x| < 2ε. Positive
-  for this lagging loop (the module's convention).
+* loop width = the (descending − ascending) gap at equal θ_d of largest magnitude
+  = (x + ε) − (x − ε) = 2ε wherever both branches slide (|x| < A − 2ε); near the
+  reversals the gap is A − |x| < 2ε. The metric interpolates each branch linearly between
+  samples, which is exact on the sliding branches (y = x ∓ ε) and, at the flats' corners,
+  can only shrink the gap (a chord of the convex ascending corner lies above it, of the
+  concave descending one below), so width = 2ε to rounding. Positive for this lagging
+  loop (the module's convention).
 * loop area per period = ∫ (y_down − y_up) dx over [−A, A]
   = 2·∫_0^{2ε} u du + 2ε·(2A − 4ε) = 4ε² + 4εA − 8ε² = 4ε(A − ε).
 """
@@ -61,11 +65,6 @@ def sine(amplitude: float, freq_hz: float):
     return x, mask, periods
 
 
-def max_step(amplitude: float, freq_hz: float) -> float:
-    """Largest change of x between two samples, A·ω·dt (deg)."""
-    return amplitude * 2.0 * np.pi * freq_hz * DT_S
-
-
 def test_play_operator_double_is_a_play_operator() -> None:
     x, _, _ = sine(20.0, 0.5)
     y = play(x, 2.0)
@@ -89,22 +88,23 @@ def test_hysteresis_size_of_play_operator_is_two_eps(amplitude, eps, freq_hz) ->
 def test_loop_width_of_play_operator_is_plus_two_eps(amplitude, eps, freq_hz) -> None:
     x, m, _ = sine(amplitude, freq_hz)
     width = loop_width_deg(x, play(x, eps), m)
-    # In a bin the gap is 2ε + (mean x of the descending samples − mean x of the ascending
-    # ones); both means lie in the same bin on samples at most one step A·ω·dt apart, so
-    # half a step bounds the bias (0 at 0.5 Hz, mirrored samples; measured ≤ 0.18 step).
-    # A step is ≤ 0.094° here, ≤ 1.2 % of 2ε: a factor 2 or a sign error fails.
-    assert width == pytest.approx(2.0 * eps, abs=0.5 * max_step(amplitude, freq_hz))
+    # exact up to rounding (module docstring); 1e-9 is ~1e6 ulps of 2ε and far below the
+    # bias of comparing bin means of samples at different θ_d (up to a step, ~0.04° here)
+    assert width == pytest.approx(2.0 * eps, abs=1e-9)
 
 
+@pytest.mark.parametrize("freq_hz", FREQUENCIES_HZ)
 @pytest.mark.parametrize(("amplitude", "eps"), CASES)
-def test_leading_loop_has_negative_width_and_the_same_size_and_area(amplitude, eps) -> None:
+def test_leading_loop_has_width_minus_two_eps_and_the_same_size_and_area(
+    amplitude, eps, freq_hz
+) -> None:
     # θ = 2x − play(x) mirrors the loop about θ = θ_d: ascending x + ε, descending x − ε,
-    # so every bin's (descending − ascending) gap is in [−2ε, 0), and the module returns the
-    # largest gap: negative, but not −2ε (it comes from the outermost bin, where the gap
-    # closes towards the reversal), so only the sign and the bound are asserted.
-    x, m, periods = sine(amplitude, 0.5)
+    # so the (descending − ascending) gap is −2ε wherever both branches slide, and the
+    # width keeps the sign of its largest-magnitude gap (the largest signed gap would be
+    # the one nearest 0, at the outermost level).
+    x, m, periods = sine(amplitude, freq_hz)
     lead = 2.0 * x - play(x, eps)
-    assert -2.0 * eps - 1e-9 <= loop_width_deg(x, lead, m) < 0.0
+    assert loop_width_deg(x, lead, m) == pytest.approx(-2.0 * eps, abs=1e-9)
     assert hysteresis_size_deg(x, lead, m) == pytest.approx(2.0 * eps, abs=1e-9)
     area = loop_area_deg2(x, lead, m, periods)
     assert area == pytest.approx(4.0 * eps * (amplitude - eps), rel=1e-3)
@@ -123,12 +123,23 @@ def test_loop_area_of_play_operator_is_four_eps_times_a_minus_eps(amplitude, eps
     assert periods == pytest.approx(PERIODS - 1, abs=1e-3)
 
 
+def test_loop_width_skips_unevaluated_samples_and_holds_of_the_master() -> None:
+    # a hold (flat θ_d) and a masked hole cut the branches into more runs; the width at
+    # equal θ_d is still 2ε, and the hole's samples, set to garbage, are never read
+    x, m, _ = sine(20.0, 0.37)
+    x = np.concatenate([x[:3000], np.full(400, x[3000]), x[3000:]])
+    y = play(x, 3.0)
+    m = np.concatenate([m[:3000], np.ones(400, bool), m[3000:]])
+    m[5000:5600] = False
+    y[5000:5600] = 1e6
+    assert loop_width_deg(x, y, m) == pytest.approx(6.0, abs=1e-9)
+
+
 def test_zero_backlash_gives_zero_size_width_and_area() -> None:
     x, m, periods = sine(20.0, 0.5)
     y = play(x, 0.0)
     np.testing.assert_array_equal(y, x)
     assert hysteresis_size_deg(x, y, m) == 0.0  # e is identically 0
-    # the mirrored samples' sin values agree only to rounding, so the bin means may differ
-    # in the last bits: 1e-9 is ~1e5 ulps of 20°, and 4 orders below any ε tested above
-    assert loop_width_deg(x, y, m) == pytest.approx(0.0, abs=1e-9)
+    # both branches lie on θ = θ_d, so their interpolants agree to rounding at every level
+    assert loop_width_deg(x, y, m) == pytest.approx(0.0, abs=1e-12)
     assert loop_area_deg2(x, y, m, periods) == pytest.approx(0.0, abs=1e-9)

@@ -32,7 +32,6 @@ DISCRETE_CAPSTAN_REL_TOL = 1e-4
 DEAD_ZONE_REL_TOL = 0.03  # discretisation with 48 elements
 DEAD_ZONE_MOTION_DEG = 1e-3  # the joint counts as moving beyond this
 QP_TOL = 1e-6
-LOOP_WIDTH_SLACK = 0.005  # binning of the loop-width metric, on top of its 1/cos(θ/2) bound
 
 IDEAL_MOTOR = MotorConfig(counts_per_rev=0, time_constant_s=0.0, max_speed_deg_s=1e4)
 IDEAL_ENCODER = EncoderConfig(counts_per_rev=0)
@@ -193,11 +192,11 @@ def test_loop_width_is_twice_the_antagonistic_backlash(bend_deg):
         t.compliance_mm_per_n, cfg.kinematics.hole_offset_mm,
     )  # fmt: skip
     # Exact at θ = 0. Elsewhere the full-slip stretch d·cos(θ/2)·(θ_d − θ) is the same,
-    # so the gap is 2ε/cos(θ/2), and the metric takes the widest bin, out to the 95th
-    # percentile of θ_d (< amp): 2ε <= width <= 2ε/cos(amp/2), +1.5 % at 20°. The 0.5 %
-    # slack is for the θ_d binning (measured widths: 1.004-1.010 × 2ε).
+    # so the gap is 2ε/cos(θ/2), and the metric takes the widest level, out to the 95th
+    # percentile of θ_d (< amp): 2ε <= width <= 2ε/cos(amp/2), +1.5 % at 20°. The metric
+    # compares the branches at equal θ_d, so no slack is needed (measured: 1.005-1.010 × 2ε).
     widest = 2.0 * eps / math.cos(math.radians(amp_deg) / 2.0)
-    assert 2.0 * eps * (1.0 - LOOP_WIDTH_SLACK) <= width <= widest * (1.0 + LOOP_WIDTH_SLACK)
+    assert 2.0 * eps <= width <= widest
 
 
 def test_no_friction_no_hysteresis():

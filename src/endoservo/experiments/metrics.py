@@ -15,7 +15,7 @@ from endoservo.errors import EndoservoError
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
-#: Number of θ_d bins used to compare the ascending and descending branches.
+#: Number of θ_d levels at which the ascending and descending branches are compared.
 LOOP_BINS = 40
 
 
@@ -68,26 +68,41 @@ def loop_width_deg(
 ) -> float:
     """Largest gap between the descending and the ascending branch at equal θ_d (deg).
 
-    The masked samples are split by the sign of dθ_d; each branch's output is averaged in
-    :data:`LOOP_BINS` bins of θ_d over the central 90 % of its range, and the largest
-    (descending − ascending) difference over bins that both branches visit is returned.
-    Positive for a lagging (clockwise in θ_d–θ) loop; 0 without hysteresis.
+    The masked samples are cut into runs of strictly rising or strictly falling θ_d (a
+    step counts when both its samples are masked). Each run's θ is interpolated linearly
+    at :data:`LOOP_BINS` levels of θ_d evenly spread over the central 90 % of its masked
+    range, and averaged per branch over the runs that span a level. The
+    (descending − ascending) gap of largest magnitude over the levels that both branches
+    reach is returned with its sign: positive for a lagging (clockwise in θ_d–θ) loop,
+    negative for a leading one (an over-compensated joint), 0 without hysteresis.
+    Comparing at equal θ_d, rather than bin means of samples that sit at different θ_d on
+    the two branches, gives θ = θ_d exactly 0.
     """
     d, a, m = _checked(theta_d_deg, theta_deg, mask)
-    rate = np.gradient(d)
     lo, hi = np.percentile(d[m], [5.0, 95.0])
     if hi <= lo:
         return 0.0
-    edges = np.linspace(lo, hi, LOOP_BINS + 1)
-    idx = np.clip(np.digitize(d, edges) - 1, 0, LOOP_BINS - 1)
-    inside = m & (d >= lo) & (d <= hi)
-    widths = []
-    for b in range(LOOP_BINS):
-        up = inside & (idx == b) & (rate > 0)
-        down = inside & (idx == b) & (rate < 0)
-        if up.any() and down.any():
-            widths.append(a[down].mean() - a[up].mean())
-    return float(max(widths)) if widths else 0.0
+    levels = lo + (np.arange(LOOP_BINS) + 0.5) * ((hi - lo) / LOOP_BINS)
+    sums = {1: np.zeros(LOOP_BINS), -1: np.zeros(LOOP_BINS)}
+    counts = {1: np.zeros(LOOP_BINS), -1: np.zeros(LOOP_BINS)}
+    # sign of each step k -> k+1, 0 where θ_d is flat or a sample is not evaluated
+    step = np.where(m[:-1] & m[1:], np.sign(np.diff(d)), 0.0)
+    cuts = np.flatnonzero(np.diff(step) != 0) + 1
+    for first, end in zip(np.r_[0, cuts], np.r_[cuts, step.size], strict=True):
+        sign = int(step[first])
+        if sign == 0:
+            continue
+        xs, ys = d[first : end + 1], a[first : end + 1]  # steps first..end-1 join these
+        if sign < 0:
+            xs, ys = xs[::-1], ys[::-1]
+        spans = (levels >= xs[0]) & (levels <= xs[-1])
+        sums[sign][spans] += np.interp(levels[spans], xs, ys)
+        counts[sign][spans] += 1.0
+    both = (counts[1] > 0) & (counts[-1] > 0)
+    if not both.any():
+        return 0.0
+    gaps = sums[-1][both] / counts[-1][both] - sums[1][both] / counts[1][both]
+    return float(gaps[np.argmax(np.abs(gaps))])
 
 
 def loop_area_deg2(
