@@ -10,7 +10,15 @@ import pytest
 import torch
 
 from endoservo import __version__
-from endoservo.embedding import SiameseConfig, SiameseNet, embed_masks, load_model, save_model
+from endoservo.embedding import (
+    SiameseConfig,
+    SiameseNet,
+    WeightsMismatchError,
+    embed_masks,
+    load_model,
+    save_model,
+    saved_weights_sha256,
+)
 from endoservo.embedding.checkpoint import pack_state, save_tensors, unpack_state
 from endoservo.embedding.model import architecture_hash
 from endoservo.errors import EndoservoError
@@ -72,6 +80,14 @@ def test_expected_architecture_mismatch_is_refused(saved) -> None:
     path, _ = saved
     with pytest.raises(EndoservoError, match="architecture mismatch: the model in"):
         load_model(path, expected_config=OTHER)
+
+
+def test_expected_weights_hash_is_checked(saved) -> None:
+    path, _ = saved
+    own = saved_weights_sha256(path)
+    load_model(path, expected_weights_sha256=own)  # its own hash: loads
+    with pytest.raises(WeightsMismatchError, match=r"not the expected 000000000000"):
+        load_model(path, expected_weights_sha256="0" * 64)
 
 
 def test_edited_config_is_refused_by_the_hash(saved) -> None:

@@ -222,6 +222,13 @@ def test_a_directory_mixing_two_saves_is_refused(
     load_model(d / "theta2_2")  # the net alone is valid
     with pytest.raises(EndoservoError, match=r"theta2_2 is not the net .* mixes two saves"):
         FourNetworkEstimator.load(d)
+    # A record whose list of hashes does not name one per net is corrupt, not trusted.
+    est.save(d)
+    record = json.loads((d / "estimator.json").read_text())
+    record["nets_sha256"] = record["nets_sha256"][:-1]
+    (d / "estimator.json").write_text(json.dumps(record))
+    with pytest.raises(EndoservoError, match=r"nets_sha256=.* one hash per net"):
+        FourNetworkEstimator.load(d)
     # A save over an existing estimator that dies after the nets leaves no record to trust.
     est.save(d)
     import endoservo.estimation.estimator as estmod

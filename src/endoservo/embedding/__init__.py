@@ -6,7 +6,12 @@ it resumably; ``save_model`` / ``load_model`` store it as safetensors + JSON; an
 ``embed_masks`` turns bool masks into float32 features for retrieval.
 """
 
-from endoservo.embedding.checkpoint import load_model, save_model, saved_weights_sha256
+from endoservo.embedding.checkpoint import (
+    WeightsMismatchError,
+    load_model,
+    save_model,
+    saved_weights_sha256,
+)
 from endoservo.embedding.loss import ContrastiveLoss, contrastive_loss, l2_penalty, pair_distance
 from endoservo.embedding.model import (
     Branch,
@@ -26,6 +31,7 @@ __all__ = [
     "SiameseNet",
     "TrainConfig",
     "TrainResult",
+    "WeightsMismatchError",
     "architecture_hash",
     "contrastive_loss",
     "embed_masks",

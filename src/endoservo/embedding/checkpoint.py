@@ -38,6 +38,7 @@ from endoservo.io import read_json, write_bytes_atomic, write_json_atomic
 
 __all__ = [
     "MODEL_FORMAT",
+    "WeightsMismatchError",
     "load_model",
     "load_tensors",
     "pack_state",
@@ -237,8 +238,15 @@ def save_model(
     return directory
 
 
+class WeightsMismatchError(EndoservoError):
+    """A saved model is intact but holds other weights than the ones asked for."""
+
+
 def load_model(
-    path_dir: str | Path, expected_config: SiameseConfig | None = None
+    path_dir: str | Path,
+    expected_config: SiameseConfig | None = None,
+    *,
+    expected_weights_sha256: str | None = None,
 ) -> tuple[SiameseNet, dict[str, Any]]:
     """Load a model saved by :func:`save_model`, refusing anything that does not fit.
 
@@ -248,6 +256,9 @@ def load_model(
         The model directory.
     expected_config
         When given, the saved architecture must be this one (same architecture hash).
+    expected_weights_sha256
+        When given, ``model.json`` must vouch for exactly these weights (the hash another
+        record, such as an estimator's, was saved with).
 
     Returns
     -------
@@ -258,7 +269,8 @@ def load_model(
     ------
     EndoservoError
         If the directory or a file is missing or corrupted, the architecture hash does
-        not match the config (or ``expected_config``), or a tensor's shape differs.
+        not match the config (or ``expected_config``), the weights are not those of
+        ``expected_weights_sha256``, or a tensor's shape differs.
     """
     directory = Path(path_dir)
     if not directory.is_dir():
@@ -289,8 +301,14 @@ def load_model(
             f"architecture mismatch: the model in {directory} has config {config}, "
             f"expected {expected_config}"
         )
+    weights_sha256 = saved_weights_sha256(directory, record)
+    if expected_weights_sha256 is not None and weights_sha256 != expected_weights_sha256:
+        raise WeightsMismatchError(
+            f"{directory} holds weights {weights_sha256[:12]}…, not the expected "
+            f"{expected_weights_sha256[:12]}… (SHA-256 mismatch)"
+        )
     weights_path = directory / _weights_file(record, directory / _META)
-    tensors = load_tensors(weights_path, saved_weights_sha256(directory, record))
+    tensors = load_tensors(weights_path, weights_sha256)
     header_arch = _header(weights_path).get("architecture_hash")
     if header_arch != arch:
         raise EndoservoError(

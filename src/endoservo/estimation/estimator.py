@@ -67,6 +67,7 @@ from endoservo.embedding import (
     SiameseConfig,
     SiameseNet,
     TrainConfig,
+    WeightsMismatchError,
     embed_masks,
     load_model,
     save_model,
@@ -418,18 +419,24 @@ class FourNetworkEstimator:
         )
         try:
             names = [str(name) for name in record["nets"]]
-            nets = [load_model(directory / name)[0] for name in names]
             # Each net's bytes match its own model.json (checked by load_model); the nets
             # must also be the ones this record was written with (records written before
             # nets_sha256 existed have no list, and their directories were never
             # overwritten: the cache saves into a fresh directory).
-            for name, want in zip(names, record.get("nets_sha256", [None] * len(names)),
-                                  strict=True):  # fmt: skip
-                if want is not None and saved_weights_sha256(directory / name) != want:
+            wanted = record.get("nets_sha256", [None] * len(names))
+            if not isinstance(wanted, list) or len(wanted) != len(names):
+                raise EndoservoError(
+                    f"{meta} is corrupted: nets_sha256={wanted!r}; valid: one hash per net"
+                )
+            nets = []
+            for name, want in zip(names, wanted, strict=True):
+                try:
+                    nets.append(load_model(directory / name, expected_weights_sha256=want)[0])
+                except WeightsMismatchError:
                     raise EndoservoError(
                         f"{directory / name} is not the net {meta} was saved with "
                         "(SHA-256 mismatch); the directory mixes two saves"
-                    )
+                    ) from None
             feat_path = directory / _FEATURES
             if not feat_path.is_file():
                 raise EndoservoError(f"{feat_path} does not exist")
