@@ -1,6 +1,7 @@
 """The plant commands as a user runs them: output files, fixed JSON keys, clear errors."""
 
 import dataclasses
+import itertools
 import json
 import subprocess
 import sys
@@ -10,14 +11,14 @@ import pytest
 from typer.testing import CliRunner
 
 from endoservo.cli import app
-from endoservo.plant.fit import PHYSICS_BOUNDS, simulate_recording
-from endoservo.plant.profiles import load_profile
-from endoservo.plant.recordings import Recording
+from endoservo.plant.fit import PHYSICS_BOUNDS
+from endoservo.plant.profiles import load_profile, save_profile
+from endoservo.plant.tsm import TendonSheathPlant
 
 ROW_KEYS = {"bend_deg", "joint", "hysteresis_size_deg", "rmse_deg"}
-# The CSV holds angles to 1e-6 deg: a recording of a profile, predicted by the same profile,
-# differs only by that rounding (rmse about 3e-7 deg). Predicting at 91° instead of the
-# recording's 90° already costs 0.07 deg.
+# The CSV holds angles to 1e-6 deg: a recording of a profile (stepped tick by tick),
+# predicted by the same profile, differs only by that rounding (rmse about 3e-7 deg). One
+# tick of misalignment costs 0.03 deg; predicting at 91° instead of 90°, 0.07 deg.
 SAME_PROFILE_RMSE_DEG = 1e-5
 # A fit started at the truth may only take steps that lower the cost, and at the truth the
 # cost is that rounding alone: the fitted parameters moved by at most 1.1e-6 (relative).
@@ -40,11 +41,32 @@ def test_sweep_json_rows(tmp_path):
     assert rows[2]["hysteresis_size_deg"] > rows[0]["hysteresis_size_deg"]
 
 
+SAMPLE_TICKS = 25  # the bench logs every 25 ms; the plant steps every 1 ms
+
+
+def stepped_measurement(bend: float, desired: np.ndarray) -> np.ndarray:
+    """What the bench would log: the plant stepped tick by tick from rest.
+
+    Built without the code under test (``resample_command``, ``simulate_recording``,
+    ``plant.simulate``): the command between two logged samples is their linear blend,
+    written out by hand, and each logged output is the joint after the tick of its time.
+    """
+    cfg = dataclasses.replace(load_profile("recorded").plant, n_joints=1)
+    assert cfg.dt_s * SAMPLE_TICKS == pytest.approx(0.025)
+    plant = TendonSheathPlant(cfg, bend)
+    measured = [0.0]  # at rest at the first sample
+    for prev, nxt in itertools.pairwise(desired):
+        for k in range(1, SAMPLE_TICKS + 1):
+            w = k / SAMPLE_TICKS
+            reading = plant.step(np.array([(1.0 - w) * prev + w * nxt]))
+        measured.append(float(reading.theta_deg[0]))
+    return np.array(measured)
+
+
 def bench_csv(tmp_path, bend: float, name: str) -> str:
-    cfg = load_profile("recorded").plant
     t = 0.025 * np.arange(1, 121)
     desired = 45.0 * np.sin(2 * np.pi * 0.4 * t)
-    measured = simulate_recording(cfg, Recording(name, t, desired, desired), bend)
+    measured = stepped_measurement(bend, desired)
     lines = ["t_s,desired_deg,desired_vel_deg_s,measured_deg"]
     for ti, d, m in zip(t, desired, measured, strict=True):
         lines += [f"{ti:.3f},{d:.6f},0,{m:.6f}"] * 3  # the bench logger's repeats
@@ -82,6 +104,42 @@ def test_fit_writes_a_loadable_profile(tmp_path):
     at_truth = {name: getattr(truth.tendon, name) for name in PHYSICS_BOUNDS}
     unfitted = dataclasses.replace(fitted.tendon, **at_truth)
     assert dataclasses.replace(fitted, tendon=unfitted) == truth
+
+
+def test_fit_from_a_wrong_start_saves_the_profile_it_fitted(tmp_path):
+    # Started away from the truth, the fit must move, and the file it writes must be the
+    # fitted profile: predicting with it reproduces the fit's own RMSE, and the base's is
+    # worse (saving the base, or a fit of other recordings, fails here).
+    recs = [bench_csv(tmp_path, b, f"b{b:.0f}.csv") for b in (0.0, 180.0)]
+    truth = load_profile("recorded")
+    tendon = dataclasses.replace(
+        truth.plant.tendon, friction_coefficient=1.3 * truth.plant.tendon.friction_coefficient
+    )
+    base_path = save_profile(
+        tmp_path / "base.json",
+        dataclasses.replace(
+            truth, name="base", plant=dataclasses.replace(truth.plant, tendon=tendon)
+        ),
+    )
+    prof, rows = tmp_path / "mine.json", tmp_path / "rows.json"
+    invoke("plant", "fit", *recs, "--bend-deg", "0", "--bend-deg", "180", "--profile",
+           str(base_path), "--global-samples", "0", "--local-starts", "1",
+           "--max-evaluations", "15", "--no-bouc-wen", "--out", str(prof), "--json",
+           str(rows))  # fmt: skip
+    fitted = {r["recording"]: r["rmse_deg"] for r in json.loads(rows.read_text())}
+
+    def predicted(profile_path) -> dict[str, float]:
+        out = tmp_path / "pred.json"
+        invoke("plant", "predict", *recs, "--bend-deg", "0", "--bend-deg", "180",
+               "--profile", str(profile_path), "--json", str(out))  # fmt: skip
+        return {r["recording"]: r["rmse_deg"] for r in json.loads(out.read_text())}
+
+    assert predicted(prof) == pytest.approx(fitted, rel=1e-9)
+    at_base = predicted(base_path)
+    assert all(fitted[name] < 0.5 * at_base[name] for name in fitted), (fitted, at_base)
+    mu = load_profile(prof).plant.tendon.friction_coefficient
+    mu_true = truth.plant.tendon.friction_coefficient
+    assert abs(mu - mu_true) < 0.5 * abs(tendon.friction_coefficient - mu_true)
 
 
 def test_loop_writes_one_plot_per_bend(tmp_path):
