@@ -73,6 +73,36 @@ def test_bouc_wen_saturates_where_derivative_vanishes():
     assert h[-1] == pytest.approx((p.a / (p.beta + p.gamma)) ** (1 / p.n), rel=1e-3)
 
 
+@pytest.mark.parametrize("jump_deg", [3.0, 6.0, 60.0, -90.0])
+def test_bouc_wen_jump_equals_a_fine_ramp_and_never_passes_saturation(jump_deg):
+    # The model is rate independent: one command jump and a ramp over the same angles end
+    # in the same state. With the authors' n ≈ 8.4 the equation is stiff near saturation;
+    # 4 plain explicit sub-steps overshot h* from a 3° jump and overflowed to inf from 6°.
+    p = BoucWenParams()
+    h_sat = (p.a / (p.beta + p.gamma)) ** (1 / p.n)
+    out_jump, h_jump = bouc_wen_response(np.array([jump_deg, 0.0, jump_deg]), p)
+    ramp = np.linspace(0.0, jump_deg, 200_001)[1:]
+    ramp = np.concatenate([ramp, ramp[::-1][1:], [0.0], ramp])
+    out_ramp, h_ramp = bouc_wen_response(ramp, p)
+    assert np.all(np.isfinite(out_jump)) and np.all(np.abs(h_jump) <= h_sat * (1 + 1e-12))
+    # measured: |Δh| ≤ 8e-5 (at 3°, where the jump's reversal crosses h = 0 inside one
+    # piece); the 4 plain Euler sub-steps were 1.4e-2 off at 3° and inf from 6°
+    assert h_jump[-1] == pytest.approx(h_ramp[-1], abs=5e-4)
+    assert out_jump[-1] == pytest.approx(out_ramp[-1], abs=0.01)
+    reading = BoucWenPlant().step(np.array([jump_deg, 0.0]))
+    assert np.all(np.isfinite(reading.theta_deg))
+
+
+def test_bouc_wen_without_saturation_diverges_instead_of_hanging():
+    # β + γ < 0: loading has no h*, and dh/dθ = A + |β + γ|·h^n blows up in finite θ_d, as
+    # least-squares fits may try. The integrator must end (its pieces shrink as h grows),
+    # with a non-finite h that the fit's residual penalises.
+    p = BoucWenParams(a=1.0, beta=0.1, gamma=-0.5, n=12.0)
+    _, h = bouc_wen_response(np.linspace(0.0, 30.0, 31), p)
+    assert not np.isfinite(h[-1])
+    assert np.all(np.isfinite(h[:1]))  # 1° in, still finite
+
+
 def test_bouc_wen_plant_protocol_and_step_equals_simulate():
     cmd = np.stack([np.linspace(0, 30, 300), np.linspace(0, -20, 300)], axis=1)
     a = BoucWenPlant()

@@ -10,8 +10,15 @@ configuration. The model has no notion of the sheath's bend: identified at one
 configuration, it is wrong at the others, which is the point the paper makes.
 
 Since ḣ is proportional to θ̇_d, the model is integrated in θ_d rather than in time:
-dh = [A − (β·sign(dθ_d·h) + γ)|h|^n]·dθ_d, with sub-steps, which is exact in the
-rate-independent sense and stable for the large exponents the fits produce.
+dh = [A − (β·sign(dθ_d·h) + γ)|h|^n]·dθ_d, which makes it rate independent (a jump of
+the command and a ramp over the same angles give the same h). Each command's change is
+cut into :data:`SUBSTEPS` sub-steps, and each of those into pieces integrated by Heun's
+method. The equation is stiff for the large exponents the fits produce (n ≈ 8): the
+local rate (|β| + |γ|)·n·|h|^(n−1) is ~16 per degree near saturation, where a plain
+explicit step of a few degrees overshoots and diverges. So a piece is kept below
+:data:`MAX_STIFF_STEP` / rate in θ_d and :data:`MAX_H_STEP` in h, and while loading h is
+held at the saturation h* = (A/(β + γ))^(1/n), which the exact solution approaches and
+never crosses. A model that does not saturate may diverge; its h is then inf or NaN.
 """
 
 from __future__ import annotations
@@ -28,8 +35,12 @@ from endoservo.plant.tsm import PlantReading, PlantTrajectory, check_commands
 
 FloatArray = NDArray[np.float64]
 
-#: Sub-steps of the θ_d-integration per control step.
+#: Sub-steps of the θ_d-integration per control step (at least; more where stiff).
 SUBSTEPS = 4
+#: Largest (local rate × step) of one piece: explicit steps are stable below 2.
+MAX_STIFF_STEP = 0.5
+#: Largest change of h in one piece, relative to max(|h|, 1).
+MAX_H_STEP = 0.02
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -54,15 +65,51 @@ class BoucWenParams:
 
 
 @njit(cache=True)
+def _slope(h: float, d: float, a: float, beta: float, gamma: float, n: float) -> float:
+    """dh/dθ_d at ``h`` for a step ``d`` of θ_d."""
+    s = 1.0 if d * h > 0.0 else (-1.0 if d * h < 0.0 else 0.0)
+    return a - (beta * s + gamma) * abs(h) ** n
+
+
+@njit(cache=True)
 def _integrate(theta_d: np.ndarray, h0: float, theta0: float, p: np.ndarray, out_h: np.ndarray):
     a, beta, gamma, n = p[0], p[1], p[2], p[3]
+    bg = abs(beta) + abs(gamma)
+    # Loading (dθ_d·h > 0) saturates at h* where dh/dθ_d = 0, if β + γ > 0 and A > 0; the
+    # exact solution approaches h* and never crosses it.
+    h_sat = (a / (beta + gamma)) ** (1.0 / n) if beta + gamma > 0.0 and a > 0.0 else np.inf
     h = h0
     prev = theta0
     for t in range(theta_d.shape[0]):
         step = (theta_d[t] - prev) / SUBSTEPS
         for _ in range(SUBSTEPS):
-            s = 1.0 if step * h > 0.0 else (-1.0 if step * h < 0.0 else 0.0)
-            h += (a - (beta * s + gamma) * abs(h) ** n) * step
+            left = step  # what remains of this sub-step, cut where the equation is stiff
+            while left != 0.0:
+                ah = abs(h)
+                if not ah < np.inf:
+                    break  # diverged (a model that does not saturate): stays inf/NaN
+                loading = left * h > 0.0
+                if loading and ah >= h_sat * (1.0 - 1e-12):
+                    h = h_sat if h > 0.0 else -h_sat  # saturated for the rest of the sub-step
+                    break
+                piece = abs(left)
+                rate = bg * n * ah ** (n - 1.0) if ah > 0.0 else 0.0
+                if rate * piece > MAX_STIFF_STEP:
+                    piece = MAX_STIFF_STEP / rate
+                slope = abs(a) + bg * ah**n
+                if slope * piece > MAX_H_STEP * max(ah, 1.0):
+                    piece = MAX_H_STEP * max(ah, 1.0) / slope
+                d = left if piece >= abs(left) else (piece if left > 0.0 else -piece)
+                if left - d == left:
+                    h = np.nan  # the step no longer moves θ_d: diverged
+                    break
+                # Heun's method: an Euler predictor, then the mean of both slopes
+                k1 = _slope(h, d, a, beta, gamma, n)
+                k2 = _slope(h + k1 * d, d, a, beta, gamma, n)
+                h += 0.5 * (k1 + k2) * d
+                if loading and abs(h) > h_sat:
+                    h = h_sat if h > 0.0 else -h_sat
+                left -= d
         prev = theta_d[t]
         out_h[t] = h
     return h
