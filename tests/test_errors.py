@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from endoservo.errors import EndoservoError, check_fields, check_finite
+from endoservo.errors import EndoservoError, check_fields, check_finite, check_int
 
 
 @dataclass
@@ -48,3 +48,41 @@ def test_strings_and_booleans_are_not_numbers(value):
 def test_numpy_and_python_numbers_are_numbers():
     assert check_finite("x", np.float32(0.5)) == 0.5
     assert check_finite("x", np.int64(3)) == 3.0 and check_finite("x", 2) == 2.0
+
+
+@pytest.mark.parametrize(
+    "value", [24.0, 2.5, float("nan"), float("inf"), "3", True, np.True_, None]
+)
+def test_check_int_refuses_everything_but_integer_types(value):
+    """A JSON 24.0 would pass a frozen config unconverted and reach NumPy as a float."""
+    with pytest.raises(EndoservoError, match=r"^n=.* is not an integer; valid: a whole number"):
+        check_int("n", value, 0)
+
+
+def test_check_int_accepts_python_and_numpy_integers_and_checks_the_range():
+    assert check_int("n", 3, 0) == 3 and type(check_int("n", np.int64(3), 0)) is int
+    with pytest.raises(EndoservoError, match=r"^n=5 is out of range; valid: an integer 0 to 4$"):
+        check_int("n", 5, 0, 4)
+
+
+def test_a_profile_with_a_float_element_count_is_refused_at_load(tmp_path):
+    from endoservo.plant.profiles import load_profile, save_profile
+
+    path = save_profile(tmp_path / "p.json", load_profile("paper"))
+    text = path.read_text()
+    assert '"n_elements": 24' in text
+    path.write_text(text.replace('"n_elements": 24', '"n_elements": 24.0'))
+    with pytest.raises(EndoservoError, match=r"n_elements=24.0 is not an integer"):
+        load_profile(path)
+
+
+@pytest.mark.parametrize("fit", [5, [1, 2], "x"])
+def test_a_profile_whose_fit_is_not_an_object_is_refused_at_load(tmp_path, fit):
+    import json
+
+    from endoservo.plant.profiles import load_profile
+
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps({"plant": {}, "fit": fit}))
+    with pytest.raises(EndoservoError, match=r"'fit' is a .*; valid: a JSON object"):
+        load_profile(path)

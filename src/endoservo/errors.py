@@ -65,9 +65,17 @@ def check_range(name: str, value: float, low: float, high: float, unit: str = ""
 
 
 def check_int(name: str, value: int, low: int, high: int | None = None) -> int:
-    """Return ``value`` if it is an integer within ``[low, high]``, else raise."""
-    if isinstance(value, bool) or not isinstance(value, int | float) or int(value) != value:
-        raise EndoservoError(f"{name}={value!r} is not an integer")
+    """Return ``value`` as int if it is an integer within ``[low, high]``, else raise.
+
+    Only integer types pass (``int`` and NumPy integers, not ``bool``): a float such as
+    ``24.0`` from a JSON file is refused rather than converted, because the frozen
+    configs that call this keep the value they were given, and a float would reach
+    NumPy's shape and ``range`` arguments as one.
+    """
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+        raise EndoservoError(
+            f"{name}={value!r} is not an integer; valid: a whole number without a decimal point"
+        )
     v = int(value)
     if v < low or (high is not None and v > high):
         valid = f">= {low}" if high is None else f"{low} to {high}"

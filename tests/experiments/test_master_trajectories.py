@@ -7,6 +7,7 @@ import pytest
 
 from endoservo.errors import EndoservoError
 from endoservo.experiments.master import load_master_csv, teleop_trajectory
+from endoservo.experiments.trajectories import SineTrajectory
 
 #: Fraction of the signal's energy allowed above the band (the blend-in leaks a little).
 MAX_OUT_OF_BAND_ENERGY = 0.02
@@ -38,6 +39,20 @@ def test_teleop_rejects_bad_arguments():
         teleop_trajectory(5.0, max_frequency_hz=0.0)
 
 
+def test_sine_rejects_bad_arguments():
+    ok = {"amplitude_deg": (30.0,), "offset_deg": (0.0,), "phase_deg": (0.0,)}
+    cases = (
+        ({**ok, "phase_deg": (float("nan"),)}, r"phase_deg=nan is not finite"),
+        ({**ok, "amplitude_deg": 30.0}, r"amplitude_deg=30.0 is not a sequence"),
+    )
+    for kwargs, match in cases:
+        with pytest.raises(EndoservoError, match=match):
+            SineTrajectory(**kwargs)
+    for dt in (0.0, -1e-3, float("nan")):
+        with pytest.raises(EndoservoError, match=r"dt_s=.* (s is out of range|is not finite)"):
+            SineTrajectory(**ok).sample(dt)
+
+
 def write(tmp_path, text: str):
     p = tmp_path / "master.csv"
     p.write_text(text, encoding="utf-8")
@@ -67,9 +82,12 @@ def test_a_spreadsheet_csv_with_a_byte_order_mark_reads_as_without(tmp_path):
     ("text", "match"),
     [
         ("time,theta1_deg,theta2_deg\n0,0,0\n1,0,0\n", "header"),
-        ("t_s,theta1_deg,theta2_deg\n0,0,0\n1,0,0\n0.5,0,0\n", "row 3: t_s=0.5 does not increase"),
+        ("t_s,theta1_deg,theta2_deg\n0,0,0\n1,0,0\n0.5,0,0\n", "line 4: t_s=0.5 does not increase"),
+        # line numbers are the file's, blank lines included
+        ("t_s,theta1_deg,theta2_deg\n0,0,0\n\n1,0,0\n0.5,0,0\n", "line 5: t_s=0.5 does not"),
+        ("t_s,theta1_deg,theta2_deg\n0,0,0\n\n1,abc,0\n", "line 4, column 'theta1_deg'"),
         ("t_s,theta1_deg,theta2_deg\n0,0,0\n0,1,1\n", "does not increase"),
-        ("t_s,theta1_deg,theta2_deg\n0,0,0\n1,0,60\n", "row 2: theta2_deg=60 is out of range"),
+        ("t_s,theta1_deg,theta2_deg\n0,0,0\n1,0,60\n", "line 3: theta2_deg=60 is out of range"),
         ("t_s,theta1_deg,theta2_deg\n0,-6,0\n1,0,0\n", "theta1_deg=-6 is out of range"),
         ("t_s,theta1_deg,theta2_deg\n0,0,0\n1,abc,0\n", "'abc' is not a finite number"),
         ("t_s,theta1_deg,theta2_deg\n0,0,0\n1,nan,0\n", "not a finite number"),

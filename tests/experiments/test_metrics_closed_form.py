@@ -3,7 +3,7 @@
 Play (backlash) operator of half-width ε: the output y follows the input x only while
 |x − y| would exceed ε, i.e. y_k = min(max(y_{k−1}, x_k − ε), x_k + ε). Driven by
 x = A sin(ωt) with 0 ≤ ε < A, after the first contact it traces, every period, the
-parallelogram (lagging, clockwise in the x–y plane):
+parallelogram (lagging: counter-clockwise in the x–y plane):
 
 * ascending branch (ẋ > 0): y = x − ε, except the flat y = −A + ε for x ∈ [−A, −A + 2ε]
   right after the lower reversal;
@@ -30,6 +30,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from endoservo.errors import EndoservoError
 from endoservo.experiments.metrics import hysteresis_size_deg, loop_area_deg2, loop_width_deg
 
 DT_S = 1e-3  # 1 kHz sampling, as the plant's
@@ -143,3 +144,17 @@ def test_zero_backlash_gives_zero_size_width_and_area() -> None:
     # both branches lie on θ = θ_d, so their interpolants agree to rounding at every level
     assert loop_width_deg(x, y, m) == pytest.approx(0.0, abs=1e-12)
     assert loop_area_deg2(x, y, m, periods) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_metrics_refuse_a_non_finite_evaluated_sample_and_non_positive_periods() -> None:
+    x, m, _ = sine(20.0, 0.5)
+    y = play(x, 2.0)
+    y[~m] = np.nan  # outside the evaluated samples: never read
+    assert hysteresis_size_deg(x, y, m) == pytest.approx(4.0, abs=1e-9)
+    k = int(np.flatnonzero(m)[10])
+    y[k] = np.nan
+    for metric in (hysteresis_size_deg, loop_width_deg, loop_area_deg2):
+        with pytest.raises(EndoservoError, match=rf"theta_deg\[{k}\]=nan is not finite"):
+            metric(x, y, m)
+    with pytest.raises(EndoservoError, match="periods=0"):
+        loop_area_deg2(x, play(x, 2.0), m, 0.0)

@@ -104,3 +104,16 @@ def test_bad_geometry_rejected(field, value, match):
 def test_unreachable_motor_difference_rejected():
     with pytest.raises(EndoservoError, match="exceeds what the joint can produce"):
         joint_from_motors_deg(10_000.0, 0.0, CFG)
+
+
+def test_errors_name_the_value_given_and_refuse_non_numbers():
+    from endoservo.plant.config import PlantConfig
+    from endoservo.plant.tsm import TendonSheathPlant
+
+    # L_b(θ) = L_a(−θ) must still name the caller's θ, not −θ
+    with pytest.raises(EndoservoError, match=r"theta_deg=120 is out of range"):
+        wire_length_b_mm(120.0, CFG)
+    with pytest.raises(EndoservoError, match=r"theta_deg='ten' is not a number"):
+        motors_from_joint_deg("ten", CFG)
+    with pytest.raises(EndoservoError, match=r"theta_cmd_deg=\['1', 'x'\] is not an array"):
+        TendonSheathPlant(PlantConfig(), 0.0).step(["1", "x"])

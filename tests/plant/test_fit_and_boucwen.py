@@ -8,7 +8,7 @@ import pytest
 from endoservo.errors import EndoservoError
 from endoservo.plant.boucwen import BoucWenParams, BoucWenPlant, bouc_wen_response
 from endoservo.plant.config import PlantConfig, TendonSheathParams
-from endoservo.plant.fit import fit_bouc_wen, fit_physics, simulate_recording
+from endoservo.plant.fit import evaluate_physics, fit_bouc_wen, fit_physics, simulate_recording
 from endoservo.plant.recordings import Recording
 from endoservo.plant.tsm import Plant, TendonSheathPlant
 
@@ -55,6 +55,18 @@ def test_fit_input_errors():
         fit_physics([rec], [0.0], parameters=("mu",))
     with pytest.raises(EndoservoError, match="bend_deg=-5"):
         fit_physics([rec], [-5.0])
+    # refused before any simulation, not by SciPy after the global search
+    with pytest.raises(EndoservoError, match="max_evaluations=0 is out of range"):
+        fit_physics([rec], [0.0], max_evaluations=0)
+    with pytest.raises(EndoservoError, match="max_evaluations=0 is out of range"):
+        fit_bouc_wen(rec, 0.0, max_evaluations=0)
+    with pytest.raises(EndoservoError, match=r"dt_s=0\.0 s is out of range"):
+        fit_bouc_wen(rec, 0.0, dt_s=0.0)
+    with pytest.raises(EndoservoError, match="one bend per recording"):
+        evaluate_physics(PlantConfig(), [rec], [0.0, 90.0])
+    short = Recording("short", 1e-5 * np.arange(10.0), np.zeros(10), np.zeros(10))
+    with pytest.raises(EndoservoError, match=r"'short' spans 9e-05 s; valid: at least one plant"):
+        simulate_recording(PlantConfig(n_joints=1), short, 0.0)
 
 
 def test_bouc_wen_small_signal_gain():
@@ -139,3 +151,16 @@ def test_bouc_wen_fit_recovers_its_own_output():
     np.testing.assert_allclose(bouc_wen_invariants(fit.params), [1.0, 1.5, 0.5, 1.5, 10.0],
                                rtol=1e-6)  # fmt: skip
     np.testing.assert_allclose(bouc_wen_invariants(truth), [1.0, 1.5, 0.5, 1.5, 10.0], rtol=1e-12)
+
+
+def test_bouc_wen_plant_checks_its_arguments_and_takes_an_empty_trajectory():
+    for kwargs, match in (({"n_joints": 0}, "n_joints=0 is out of range"),
+                          ({"dt_s": 0.0}, r"dt_s=0\.0 s is out of range")):  # fmt: skip
+        with pytest.raises(EndoservoError, match=match):
+            BoucWenPlant(**kwargs)
+    plant = BoucWenPlant(n_joints=1)
+    plant.step(np.array([10.0]))
+    empty = plant.simulate(np.zeros((0, 1)))
+    assert empty.theta_deg.shape == (0, 1)
+    # as for the tendon-sheath plant, an empty trajectory leaves the state alone
+    np.testing.assert_array_equal(plant.step(np.array([10.0])).theta_vel_deg_s, [0.0])

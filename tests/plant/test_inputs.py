@@ -111,8 +111,12 @@ def test_recording_minimal_format_and_dedup(tmp_path):
         ("t_s,desired_deg\n0,1\n", r"lacks column\(s\) \['measured_deg'\]"),
         (
             "t_s,desired_deg,measured_deg\n0,abc,1\n",
-            r"data row 1, column 'desired_deg': 'abc' is not a number",
+            r"line 2, column 'desired_deg': 'abc' is not a number",
         ),
+        # line numbers are the file's, blank lines included; "nan,nan,nan" is not blank
+        ("t_s,desired_deg,measured_deg\n0,1,1\n\n1,abc,1\n", r"line 4, column 'desired_deg'"),
+        ("t_s,desired_deg,measured_deg\n0,1,1\n\nnan,nan,nan\n", r"line 4: NaN or infinity"),
+        ("t_s,desired_deg,measured_deg\n0,1,1\n\n1,1,1\n0.5,1,1\n", r"line 5: t_s decreases"),
         ("t_s,desired_deg,measured_deg\n0,1,nan\n", r"NaN or infinity"),
         ("t_s,desired_deg,measured_deg\n0,1,1\n1,1,1\n0.5,1,1\n", r"t_s decreases"),
         ("t_s,desired_deg,measured_deg\n0,1,1\n", r"valid: at least 10"),

@@ -286,3 +286,13 @@ def test_encoder_quantises_to_400_counts():
     enc = EncoderConfig()
     assert enc.resolution_deg == pytest.approx(0.9)
     np.testing.assert_allclose(enc.quantise_deg([0.44, 0.46, -1.36]), [0.0, 0.9, -1.8])
+
+
+def test_discrete_capstan_is_zero_not_negative_when_one_node_holds_the_tension():
+    # c = μΦ/n = 1·4π/5 ≈ 2.5 > 2: the formula's base (1 − c/2)/(1 + c/2) is negative
+    assert physics.discrete_capstan_transmission(1.0, 4.0 * math.pi, 5) == 0.0
+    assert physics.discrete_capstan_transmission(1.0, 4.0 * math.pi, 6) == 0.0  # c ≈ 2.09
+    c = 4.0 * math.pi / 7  # ≈ 1.80: still the formula, small and positive
+    want = ((1.0 - 0.5 * c) / (1.0 + 0.5 * c)) ** 7
+    assert physics.discrete_capstan_transmission(1.0, 4.0 * math.pi, 7) == pytest.approx(want)
+    assert 0.0 < want < 1e-6

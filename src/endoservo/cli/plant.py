@@ -101,7 +101,13 @@ def fit_cmd(
     profile: ProfileOpt = DEFAULT_PROFILE,
     global_samples: Annotated[int, typer.Option(help="Sobol points of the global search.")] = 32,
     local_starts: Annotated[int, typer.Option(help="Least-squares runs.")] = 2,
-    max_evaluations: Annotated[int, typer.Option(help="Evaluations per least-squares run.")] = 120,
+    max_evaluations: Annotated[
+        int,
+        typer.Option(
+            help="Evaluations per least-squares run, not counting the finite-difference "
+            "Jacobian (each costs 1 + 6 simulations).",
+        ),
+    ] = 120,
     bouc_wen: Annotated[bool, typer.Option(help="Also fit Bouc-Wen per recording.")] = True,
     json_path: JsonOpt = None,
 ) -> None:

@@ -154,7 +154,8 @@ def load_master_csv(
         with p.open(newline="", encoding="utf-8-sig") as fh:
             reader = csv.reader(fh)
             header = tuple(h.strip() for h in next(reader, []))
-            rows = [r for r in reader if r and any(c.strip() for c in r)]
+            # each row with the file line it ends on (the header is line 1)
+            numbered = [(reader.line_num, r) for r in reader if r and any(c.strip() for c in r)]
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise EndoservoError(f"master CSV {p.name!r} could not be read: {exc}") from None
     if header != MASTER_CSV_COLUMNS:
@@ -162,12 +163,11 @@ def load_master_csv(
             f"master CSV {p.name!r} has header {list(header)}; "
             f"valid: {','.join(MASTER_CSV_COLUMNS)}"
         )
-    values = np.empty((len(rows), 3))
-    for r, row in enumerate(rows):
+    lines = [line for line, _ in numbered]
+    values = np.empty((len(numbered), 3))
+    for r, (line, row) in enumerate(numbered):
         if len(row) != 3:
-            raise EndoservoError(
-                f"master CSV {p.name!r}, data row {r + 1}: {len(row)} cells; valid: 3"
-            )
+            raise EndoservoError(f"master CSV {p.name!r}, line {line}: {len(row)} cells; valid: 3")
         for c, cell in enumerate(row):
             try:
                 v = float(cell)
@@ -175,7 +175,7 @@ def load_master_csv(
                 v = float("nan")
             if not np.isfinite(v):
                 raise EndoservoError(
-                    f"master CSV {p.name!r}, data row {r + 1}, column "
+                    f"master CSV {p.name!r}, line {line}, column "
                     f"{MASTER_CSV_COLUMNS[c]!r}: {cell.strip()!r} is not a finite number"
                 )
             values[r, c] = v
@@ -184,10 +184,10 @@ def load_master_csv(
     t = values[:, 0]
     bad_t = np.flatnonzero(np.diff(t) <= 0.0)
     if bad_t.size:
-        r = int(bad_t[0]) + 2
+        r = int(bad_t[0]) + 1
         raise EndoservoError(
-            f"master CSV {p.name!r}, data row {r}: t_s={t[r - 1]:g} does not increase "
-            f"(previous {t[r - 2]:g}); valid: strictly increasing time"
+            f"master CSV {p.name!r}, line {lines[r]}: t_s={t[r]:g} does not increase "
+            f"(previous {t[r - 1]:g}); valid: strictly increasing time"
         )
     for j, (lo, hi) in enumerate(rngs):
         col = values[:, j + 1]
@@ -195,7 +195,7 @@ def load_master_csv(
         if out.size:
             r = int(out[0])
             raise EndoservoError(
-                f"master CSV {p.name!r}, data row {r + 1}: {MASTER_CSV_COLUMNS[j + 1]}="
+                f"master CSV {p.name!r}, line {lines[r]}: {MASTER_CSV_COLUMNS[j + 1]}="
                 f"{col[r]:g} is out of range; valid: {lo:g} to {hi:g} deg"
             )
     steps = int(np.floor((t[-1] - t[0]) / dt + 1e-9))

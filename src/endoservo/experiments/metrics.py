@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from endoservo.errors import EndoservoError
+from endoservo.errors import EndoservoError, check_positive
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -29,6 +29,13 @@ def _checked(theta_d_deg: FloatArray, theta_deg: FloatArray, mask: BoolArray | N
     m = np.ones(d.shape, dtype=bool) if mask is None else np.asarray(mask, dtype=bool)
     if m.shape != d.shape or not m.any():
         raise EndoservoError("metrics mask must match the signals and select at least one sample")
+    for name, x in (("theta_d_deg", d), ("theta_deg", a)):
+        bad = np.flatnonzero(m & ~np.isfinite(x))
+        if bad.size:
+            raise EndoservoError(
+                f"metrics: {name}[{bad[0]}]={x[bad[0]]} is not finite; valid: finite angles "
+                "at every evaluated sample"
+            )
     return d, a, m
 
 
@@ -70,13 +77,17 @@ def loop_width_deg(
 
     The masked samples are cut into runs of strictly rising or strictly falling θ_d (a
     step counts when both its samples are masked). Each run's θ is interpolated linearly
-    at :data:`LOOP_BINS` levels of θ_d evenly spread over the central 90 % of its masked
-    range, and averaged per branch over the runs that span a level. The
+    at :data:`LOOP_BINS` levels of θ_d evenly spread between the 5th and the 95th
+    percentiles of the masked θ_d, and averaged per branch over the runs that span a
+    level. The
     (descending − ascending) gap of largest magnitude over the levels that both branches
-    reach is returned with its sign: positive for a lagging (clockwise in θ_d–θ) loop,
+    reach is returned with its sign: positive for a lagging loop (traversed counter-clockwise
+    in the θ_d–θ plane),
     negative for a leading one (an over-compensated joint), 0 without hysteresis.
     Comparing at equal θ_d, rather than bin means of samples that sit at different θ_d on
-    the two branches, gives θ = θ_d exactly 0.
+    the two branches, gives θ = θ_d exactly 0. (DESIGN.md words the width as ascending
+    minus descending; the sign here is the other way, so that the usual lagging loop of a
+    tendon-sheath joint has a positive width.)
     """
     d, a, m = _checked(theta_d_deg, theta_deg, mask)
     lo, hi = np.percentile(d[m], [5.0, 95.0])
@@ -113,6 +124,7 @@ def loop_area_deg2(
 ) -> float:
     """Area enclosed by the θ_d–θ loop, per period (deg²): |∮ θ dθ_d| / periods."""
     d, a, m = _checked(theta_d_deg, theta_deg, mask)
+    periods = check_positive("periods", periods)
     dd = np.diff(d[m])
     mid = 0.5 * (a[m][1:] + a[m][:-1])
     return float(abs(np.sum(mid * dd)) / periods)

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from endoservo.errors import EndoservoError, check_int, check_positive, check_range
+from endoservo.errors import EndoservoError, check_finite, check_int, check_positive, check_range
 
 FloatArray = NDArray[np.float64]
 
@@ -45,6 +45,13 @@ class SineTrajectory:
     periods: int = 7
 
     def __post_init__(self) -> None:
+        for name in ("amplitude_deg", "offset_deg", "phase_deg"):
+            value = getattr(self, name)
+            if not isinstance(value, tuple | list):
+                raise EndoservoError(
+                    f"{name}={value!r} is not a sequence; valid: one value per joint, "
+                    "e.g. (27.5, 50.0)"
+                )
         n = len(self.amplitude_deg)
         if n == 0 or len(self.offset_deg) != n or len(self.phase_deg) != n:
             raise EndoservoError(
@@ -59,6 +66,8 @@ class SineTrajectory:
                     f"offset_deg={o:g} with amplitude_deg={a:g} reaches {abs(o) + a:g}; "
                     "valid: |offset| + amplitude <= 90 deg"
                 )
+        for ph in self.phase_deg:
+            check_finite("phase_deg", ph)
         check_range("frequency_hz", self.frequency_hz, 1e-3, 10.0)
         check_int("periods", self.periods, 2)
 
@@ -79,6 +88,7 @@ class SineTrajectory:
 
     def sample(self, dt_s: float) -> tuple[FloatArray, FloatArray]:
         """Times (T,), s, and desired angles (T, J), deg, at the end of each step of ``dt_s``."""
+        dt_s = check_range("dt_s", dt_s, 1e-5, 1.0, " s")
         steps = round(self.duration_s / dt_s)
         t = dt_s * np.arange(1, steps + 1)
         w = np.where(t < self.period_s, 0.5 * (1.0 - np.cos(np.pi * t / self.period_s)), 1.0)

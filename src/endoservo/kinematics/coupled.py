@@ -59,7 +59,7 @@ class KinematicsConfig:
     The defaults fit an instrument 5 mm in diameter: the wire holes sit 1.5 mm off the
     axis, the rolling surfaces have a 2.5 mm radius, and a 4 mm-lead ball screw maps one
     millimetre of wire to 90° of motor rotation (so the paper's ±50° at 0.2 Hz needs
-    under 150 °/s of a Dynamixel XM430, whose no-load speed is about 270 °/s).
+    up to 160 °/s of a Dynamixel XM430, whose no-load speed is about 270 °/s).
 
     Attributes
     ----------
@@ -98,7 +98,12 @@ class KinematicsConfig:
 
 
 def _angles_rad(theta_deg: ArrayLike, name: str = "theta_deg") -> FloatArray:
-    theta = np.asarray(theta_deg, dtype=np.float64)
+    try:
+        theta = np.asarray(theta_deg, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise EndoservoError(
+            f"{name}={theta_deg!r} is not a number or an array of numbers; expected degrees"
+        ) from None
     if not np.all(np.isfinite(theta)):
         raise EndoservoError(f"{name} contains non-finite values; expected finite angles in deg")
     if np.any(np.abs(theta) > MAX_JOINT_DEG):
@@ -118,7 +123,9 @@ def wire_length_a_mm(theta_deg: ArrayLike, config: KinematicsConfig) -> FloatArr
 
 def wire_length_b_mm(theta_deg: ArrayLike, config: KinematicsConfig) -> FloatArray:
     """Eq. 2: wire length L_b(θ) = L_a(−θ) (mm)."""
-    return wire_length_a_mm(-np.asarray(theta_deg, dtype=np.float64), config)
+    th = _angles_rad(theta_deg)  # checked with the caller's sign, so errors name its value
+    r, b, d = config.rolling_radius_mm, config.hole_height_mm, config.hole_offset_mm
+    return 2.0 * r + 2.0 * d * np.sin(th / 2.0) - 2.0 * (r - b) * np.cos(th / 2.0)
 
 
 def delta_wire_lengths_mm(
@@ -161,7 +168,10 @@ def joint_from_motors_deg(
 ) -> FloatArray:
     """Inverse of Eq. 5-6 under ideal transmission: joint angle (deg) from motor positions.
 
-    Uses ΔL_b − ΔL_a = 4 d sin(θ/2), so only the motor difference matters.
+    Uses ΔL_b − ΔL_a = 4 d sin(θ/2), so only the motor difference matters. The result
+    lies in [−180°, 180°]: the motors (e.g. a plant's, mid-transient) may stand where no
+    joint within the forward map's ±90° would put them, and the angle they would mean
+    is returned rather than refused.
 
     Raises
     ------

@@ -29,7 +29,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
-from endoservo.errors import check_finite, check_range
+from endoservo.errors import EndoservoError, check_finite, check_int, check_range
 from endoservo.plant.config import EncoderConfig
 from endoservo.plant.tsm import PlantReading, PlantTrajectory, check_commands
 
@@ -156,8 +156,10 @@ class BoucWenPlant:
         encoder: EncoderConfig | None = None,
     ) -> None:
         self.params = params or BoucWenParams()
-        self._n_joints = n_joints
-        self._dt_s = dt_s
+        if not isinstance(self.params, BoucWenParams):
+            raise EndoservoError(f"params is a {type(params).__name__}; expected BoucWenParams")
+        self._n_joints = check_int("n_joints", n_joints, 1, 2)
+        self._dt_s = check_range("dt_s", dt_s, 1e-5, 0.05, " s")
         self.encoder = encoder or EncoderConfig()
         self._h = np.zeros(n_joints)
         self._theta_d = np.zeros(n_joints)
@@ -181,6 +183,8 @@ class BoucWenPlant:
 
     def _advance(self, cmd: FloatArray) -> FloatArray:
         out = np.empty_like(cmd)
+        if cmd.shape[0] == 0:
+            return out
         for j in range(self.n_joints):
             col = np.ascontiguousarray(cmd[:, j])
             theta, h = bouc_wen_response(col, self.params, self._h[j], self._theta_d[j])
@@ -205,7 +209,8 @@ class BoucWenPlant:
         """Apply a command trajectory (T, J), deg."""
         cmd = check_commands(theta_cmd_deg, self.n_joints, trajectory=True)
         theta = self._advance(cmd)
-        self._theta = theta[-1].copy()
+        if cmd.shape[0]:
+            self._theta = theta[-1].copy()
         nan = np.full((cmd.shape[0], self.n_joints, 2), np.nan)
         return PlantTrajectory(
             t_s=self.dt_s * np.arange(1, cmd.shape[0] + 1),

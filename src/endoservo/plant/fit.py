@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from scipy.optimize import least_squares
 from scipy.stats import qmc
 
-from endoservo.errors import EndoservoError, check_int
+from endoservo.errors import EndoservoError, check_int, check_range
 from endoservo.plant.boucwen import BoucWenParams, bouc_wen_response
 from endoservo.plant.config import PlantConfig, TendonSheathParams, check_sheath_bend_deg
 from endoservo.plant.recordings import Recording, resample_command
@@ -102,6 +102,7 @@ def evaluate_physics(
     config: PlantConfig, recordings: Sequence[Recording], bends_deg: Sequence[float]
 ) -> tuple[RecordingFit, ...]:
     """Simulate each recording at its bend and compare with its measurement."""
+    _check_inputs(recordings, bends_deg)
     out = []
     for rec, bend in zip(recordings, bends_deg, strict=True):
         sim = simulate_recording(config, rec, bend)
@@ -149,7 +150,9 @@ def fit_physics(
     local_starts
         Least-squares runs, from the best global points (the base is always one).
     max_evaluations
-        Function evaluations per least-squares run.
+        Evaluations per least-squares run (SciPy's ``max_nfev``): these do not count the
+        finite-difference Jacobian, so a run may simulate up to (1 + len(parameters))
+        times as often.
     seed
         Seed of the Sobol sequence.
     progress
@@ -165,6 +168,7 @@ def fit_physics(
         )
     check_int("global_samples", global_samples, 0)
     check_int("local_starts", local_starts, 1)
+    check_int("max_evaluations", max_evaluations, 1)
     names = list(parameters)
     lo = np.log([PHYSICS_BOUNDS[p][0] for p in names])
     hi = np.log([PHYSICS_BOUNDS[p][1] for p in names])
@@ -187,7 +191,9 @@ def fit_physics(
             progress(count[0], best[0])
         return res
 
-    x_base = np.clip(np.log([getattr(base.tendon, p) for p in names]), lo, hi)
+    # a base value outside the bounds (e.g. no sheath damping, 0) starts at the bound
+    values = np.maximum([getattr(base.tendon, p) for p in names], np.finfo(float).tiny)
+    x_base = np.clip(np.log(values), lo, hi)
     starts = [x_base]
     if global_samples > 0:
         pts = lo + qmc.Sobol(len(names), seed=seed).random(global_samples) * (hi - lo)
@@ -218,6 +224,8 @@ def fit_bouc_wen(
     guess, and keeps the better least-squares solution.
     """
     check_sheath_bend_deg(bend_deg, "bend_deg")
+    check_int("max_evaluations", max_evaluations, 1)
+    check_range("dt_s", dt_s, 1e-5, 0.1, " s")
     t, cmd = resample_command(recording, dt_s)
     lo = np.array([1e-4, -10.0, -10.0, 1.0, 0.0, 0.0])
     hi = np.array([10.0, 10.0, 10.0, 20.0, 3.0, 200.0])

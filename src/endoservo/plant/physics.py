@@ -425,9 +425,14 @@ def capstan_transmission(mu: float, bend_rad: float) -> float:
 def discrete_capstan_transmission(mu: float, bend_rad: float, n_nodes: int) -> float:
     """The same ratio for the discretised tendon: ((1 − c/2)/(1 + c/2))^n with c = μΦ/n.
 
-    It equals e^(−μΦ) up to a relative error of about n·c³/12.
+    It equals e^(−μΦ) up to a relative error of about n·c³/12. From c = 2 on, one node's
+    friction can hold the whole mean tension, so the tendon beyond it goes slack and the
+    ratio is 0 (the formula would turn negative): the discretisation is then too coarse
+    to stand for the continuous capstan, and more elements are needed.
     """
     c = mu * bend_rad / n_nodes
+    if c >= 2.0:
+        return 0.0
     return ((1.0 - 0.5 * c) / (1.0 + 0.5 * c)) ** n_nodes
 
 

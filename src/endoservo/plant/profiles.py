@@ -79,11 +79,16 @@ def load_profile(name_or_path: str | Path) -> Profile:
         raise EndoservoError(f"profile file {str(path)!r} is not valid JSON: {exc}") from None
     if not isinstance(data, dict) or "plant" not in data:
         raise EndoservoError(f"profile file {str(path)!r} has no 'plant' section")
+    fit = data.get("fit", {})
+    if not isinstance(fit, dict):
+        raise EndoservoError(
+            f"profile file {str(path)!r}: 'fit' is a {type(fit).__name__}; valid: a JSON object"
+        )
     return Profile(
         name=str(data.get("name", path.stem)),
         description=str(data.get("description", "")),
         plant=plant_config_from_dict(data["plant"]),
-        fit=dict(data.get("fit", {})),
+        fit=dict(fit),
     )
 
 

@@ -64,7 +64,7 @@ def load_recording(path: str | Path) -> Recording:
     EndoservoError
         If the file is missing or unreadable, lacks a required column, holds a value that
         is not a finite number, has time going backwards, is too short, or commands an
-        angle beyond ±90°. The message names the file, the row or column, and what is valid.
+        angle beyond ±90°. The message names the file, its line or column, and what is valid.
     """
     p = Path(path)
     if not p.is_file():
@@ -84,9 +84,11 @@ def load_recording(path: str | Path) -> Recording:
         )
     cols = [header.index(c) for c in REQUIRED_COLUMNS]
     values = np.empty((len(rows), 3))
+    lines = np.arange(len(rows)) + 2  # the file's line numbers (the header is line 1)
+    blank = np.zeros(len(rows), dtype=bool)
     for r, row in enumerate(rows):
         if not row or all(not cell.strip() for cell in row):
-            values[r] = np.nan
+            blank[r] = True
             continue
         for j, c in enumerate(cols):
             try:
@@ -94,24 +96,23 @@ def load_recording(path: str | Path) -> Recording:
             except (IndexError, ValueError):
                 cell = row[c] if c < len(row) else "<missing>"
                 raise EndoservoError(
-                    f"recording {p.name!r}, data row {r + 1}, column {REQUIRED_COLUMNS[j]!r}: "
+                    f"recording {p.name!r}, line {r + 2}, column {REQUIRED_COLUMNS[j]!r}: "
                     f"{cell!r} is not a number"
                 ) from None
-    values = values[~np.all(np.isnan(values), axis=1)]
+    values, lines = values[~blank], lines[~blank]
     if not np.all(np.isfinite(values)):
-        bad = int(np.argwhere(~np.isfinite(values))[0, 0]) + 1
+        bad = int(lines[np.argwhere(~np.isfinite(values))[0, 0]])
         raise EndoservoError(
-            f"recording {p.name!r}, data row {bad}: NaN or infinity; values must be finite"
+            f"recording {p.name!r}, line {bad}: NaN or infinity; values must be finite"
         )
     t = values[:, 0]
     keep = np.concatenate([[True], np.diff(t) != 0.0])
-    values = values[keep]
+    values, lines = values[keep], lines[keep]
     t = values[:, 0]
     if np.any(np.diff(t) < 0.0):
-        bad = int(np.argmax(np.diff(t) < 0.0)) + 2
+        bad = int(lines[np.argmax(np.diff(t) < 0.0) + 1])
         raise EndoservoError(
-            f"recording {p.name!r}: t_s decreases at distinct sample {bad}; "
-            "valid: non-decreasing time"
+            f"recording {p.name!r}, line {bad}: t_s decreases; valid: non-decreasing time"
         )
     if len(t) < MIN_SAMPLES:
         raise EndoservoError(
@@ -137,6 +138,11 @@ def resample_command(recording: Recording, dt_s: float) -> tuple[FloatArray, Flo
     """
     t0 = recording.t_s[0]
     steps = int(np.floor(recording.duration_s / dt_s + 1e-9))
+    if steps < 1:
+        raise EndoservoError(
+            f"recording {recording.name!r} spans {recording.duration_s:g} s; valid: at least "
+            f"one plant step ({dt_s:g} s)"
+        )
     t = t0 + dt_s * np.arange(1, steps + 1)
     return t, np.interp(t, recording.t_s, recording.desired_deg)
 

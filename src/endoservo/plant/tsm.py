@@ -75,7 +75,7 @@ class PlantTrajectory:
 
 @dataclass(frozen=True)
 class PlantState:
-    """A copy of a :class:`TendonSheathPlant`'s full state (J joints, M = 2N + 1 nodes).
+    """A copy of a :class:`TendonSheathPlant`'s full state (J joints, M = 2N − 1 nodes).
 
     For model-based analysis (look-ahead, observers): :meth:`TendonSheathPlant.snapshot`
     takes one and :meth:`TendonSheathPlant.restore` puts it back, after which the plant
@@ -84,7 +84,7 @@ class PlantState:
     Attributes
     ----------
     y
-        Node displacements (J, M): tendon nodes in mm, the joint angle (index N) in rad.
+        Node displacements (J, M): tendon nodes in mm, the joint angle (index N − 1) in rad.
     slip
         Stick (0) or slip direction (±1) of every node (J, M), int8, after the last
         step. Each step's problem has a unique solution, so this is only the solver's
@@ -127,7 +127,12 @@ class Plant(Protocol):
 
 def check_commands(theta_cmd_deg: FloatArray, n_joints: int, *, trajectory: bool) -> FloatArray:
     """Validate joint commands: shape (J,) or (T, J), finite, within ±90°."""
-    cmd = np.asarray(theta_cmd_deg, dtype=np.float64)
+    try:
+        cmd = np.asarray(theta_cmd_deg, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise EndoservoError(
+            f"theta_cmd_deg={theta_cmd_deg!r} is not an array of numbers; expected degrees"
+        ) from None
     want = "(T, J)" if trajectory else "(J,)"
     if cmd.ndim != (2 if trajectory else 1) or cmd.shape[-1] != n_joints:
         raise EndoservoError(
