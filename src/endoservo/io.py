@@ -44,6 +44,8 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], None]) ->
         The destination path.
     """
     dest = Path(path)
+    if dest.is_dir():
+        raise EndoservoError(f"cannot write {dest}: it is a directory; valid: a file path")
     try:
         dest.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp_name = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
@@ -61,6 +63,11 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], None]) ->
         write(tmp)
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; give the usual mode
         os.replace(tmp, dest)
+    except IsADirectoryError:  # made a directory since the check above
+        tmp.unlink(missing_ok=True)
+        raise EndoservoError(
+            f"cannot write {dest}: it is a directory; valid: a file path"
+        ) from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

@@ -11,6 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from endoservo.cli import app
+from endoservo.errors import EndoservoError
 from endoservo.plant.fit import PHYSICS_BOUNDS
 from endoservo.plant.profiles import load_profile, save_profile
 from endoservo.plant.tsm import TendonSheathPlant
@@ -143,11 +144,21 @@ def test_fit_from_a_wrong_start_saves_the_profile_it_fitted(tmp_path):
 
 
 def test_loop_writes_one_plot_per_bend(tmp_path):
-    invoke("plant", "loop", "--bend-deg", "0", "--bend-deg", "270", "--out", str(tmp_path))
+    invoke("plant", "loop", "--bend-deg", "0", "--bend-deg", "270", "--bend-deg", "90.5",
+           "--out", str(tmp_path))  # fmt: skip
     assert sorted(p.name for p in tmp_path.glob("*.png")) == [
         "loop_bend_000.png",
+        "loop_bend_090.5.png",
         "loop_bend_270.png",
     ]
+
+
+def test_fit_refuses_an_output_directory_before_fitting(tmp_path):
+    rec = bench_csv(tmp_path, 0.0, "b0.csv")
+    (tmp_path / "out").mkdir()
+    with pytest.raises(EndoservoError, match=r"--out=.*out is a directory; valid: a file path"):
+        runner.invoke(app, ["plant", "fit", rec, "--bend-deg", "0", "--out", str(tmp_path / "out"),
+                            "--no-bouc-wen"], catch_exceptions=False)  # fmt: skip
 
 
 def test_bench_plant_json_keys(tmp_path):

@@ -203,6 +203,7 @@ def test_run_quick_writes_the_documented_results_and_reuses_them(cache, tmp_path
     cells = {(r["sheath_deg"], r["compensator"], r["joint"]) for r in results["table2"]}
     assert len(cells) == 2 * 6 * 2  # quick: 2 bends × 6 compensators × 2 joints
     assert set(results["latency_ms"]) == {"p50", "p99"} and results["pose"]
+    assert results["cached"] is False
     limits = {"vision-pid": 15.0, "encoder-pid-30hz": 15.0, "encoder-pid-1khz": 25.0,
               "vision-pid-ff": 40.0}  # fmt: skip
     for r in results["table2"]:  # the safety claim, over a whole run
@@ -421,3 +422,33 @@ def test_experiment_bad_input_fails_before_any_work(tmp_path, extra, match):
              "--model", str(tmp_path / "no-model"), "--out", str(tmp_path / "o"), *args],
             catch_exceptions=False,
         )  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["evaluate", "pose", "--background", "nope"], "background='nope' is unknown"),
+        (["evaluate", "pose", "--background", "A/t.png", "--background", "B/t.png"],
+         r"would share a label"),
+        (["evaluate", "segmentation", "--background", "colon", "--background", "colon"],
+         r"would share a label"),
+        (["bench", "pose", "--repeats", "0"], r"repeats=0 is out of range"),
+        (["bench", "plant", "--repeats", "-3"], r"repeats=-3 is out of range"),
+        (["estimate", "IMG", "--json", "DIR"], r"--json=.*DIR is a directory; valid: a file"),
+        (["render", "--theta1", "10", "--theta2", "0", "--camera", "cad", "--out", "DIR"],
+         r"--out=.*DIR is a directory"),
+    ],
+)  # fmt: skip
+def test_other_commands_refuse_bad_input_before_any_work(tmp_path, args, match):
+    """Each would otherwise load (or train) a model, or time a benchmark, before failing;
+    the model directory given does not exist, so its error would come first."""
+    for sub in ("A", "B"):
+        (tmp_path / sub).mkdir()
+        cv2.imwrite(str(tmp_path / sub / "t.png"), np.full((48, 64, 3), 120, np.uint8))
+    (tmp_path / "DIR").mkdir()
+    args = [str(tmp_path / a) if a in ("A/t.png", "B/t.png", "DIR", "IMG") else a for a in args]
+    if args[0] in ("evaluate", "estimate") or args[:2] == ["bench", "pose"]:
+        if "segmentation" not in args:
+            args += ["--model", str(tmp_path / "no-model")]
+    with pytest.raises(EndoservoError, match=match):
+        runner.invoke(app, args, catch_exceptions=False)

@@ -204,7 +204,7 @@ def test_reset_forgets_everything():
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"kp": (0.5,)}, "ki=.*one per joint|ki=.*2 values|has 2 values"),
+        ({"kp": (0.5,)}, r"ki=\(22.0, 22.0\) has 2 values; valid: as many as kp, which has 1"),
         ({"ki": (1.0,)}, "ki="),
         ({"kp": (-0.1, 0.1)}, "kp="),
         ({"kd": (float("nan"), 0.0)}, "kd="),

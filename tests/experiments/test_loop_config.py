@@ -102,7 +102,8 @@ def test_load_reads_a_file_or_a_run_config(tmp_path):
         ("[1, 2]", r"the loop config is not a JSON object"),
         (
             '{"closed_loop": {"pid": {"ki": [1]}}}',
-            r"loop.json: closed_loop.pid: ki=\(1,\) has 1 values; valid: 2",
+            r"loop.json: closed_loop.pid: ki=\(1,\) has 1 values; valid: as many as kp, "
+            r"which has 2",
         ),
     ],
 )

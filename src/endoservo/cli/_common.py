@@ -63,7 +63,15 @@ def check_json_path(path: Path | None) -> Path | None:
     whose result it would hold, not after it.
     """
     if path is not None:
-        ensure_output_dir(path.parent, "the directory of --json")
+        check_output_file(path, "--json")
+    return path
+
+
+def check_output_file(path: Path, option: str) -> Path:
+    """An output file's path must not be a directory, and its directory must be writable."""
+    if path.is_dir():
+        raise EndoservoError(f"{option}={path} is a directory; valid: a file path")
+    ensure_output_dir(path.parent, f"the directory of {option}")
     return path
 
 

@@ -16,7 +16,7 @@ from endoservo.plant.fit import evaluate_physics, fit_bouc_wen, fit_physics, ten
 from endoservo.plant.profiles import DEFAULT_PROFILE, Profile, load_profile, save_profile
 from endoservo.plant.recordings import Recording, load_recording
 
-from ._common import check_json_path, console, maybe_write_json, rows_table
+from ._common import check_json_path, check_output_file, console, maybe_write_json, rows_table
 
 app = typer.Typer(help="The tendon-sheath plant: sweeps, fitting to recordings, loop plots.")
 
@@ -93,6 +93,14 @@ def _load_all(
     return [load_recording(p) for p in recordings], bends
 
 
+def loop_plot_name(bend_deg: float) -> str:
+    """File name of the loop plot of one bend: whole degrees as ``loop_bend_090.png``,
+    others with their decimals (``loop_bend_090.5.png``), so distinct bends never share."""
+    if float(bend_deg).is_integer():
+        return f"loop_bend_{bend_deg:03.0f}.png"
+    return f"loop_bend_{bend_deg:05.6g}.png"
+
+
 @app.command("fit")
 def fit_cmd(
     recordings: Annotated[list[Path], typer.Argument(help="Recording CSV files.")],
@@ -112,6 +120,7 @@ def fit_cmd(
     json_path: JsonOpt = None,
 ) -> None:
     """Identify one shared physics parameter set (only the bend differs) from recordings."""
+    check_output_file(out, "--out")  # before the fit, not after it
     recs, bends = _load_all(recordings, bend_deg)
     base = load_profile(profile)
     with Progress(TextColumn("[bold]fitting[/]"), BarColumn(), TextColumn("{task.completed} sims"),
@@ -185,6 +194,12 @@ def loop_cmd(
     prof = load_profile(profile)
     ensure_output_dir(out)
     bends = bend_deg or PAPER_BENDS_DEG
+    names = [loop_plot_name(b) for b in bends]
+    if len(set(names)) != len(names):
+        raise EndoservoError(
+            f"--bend-deg {', '.join(f'{b:g}' for b in bends)} name the same plot twice; "
+            "valid: distinct bends"
+        )
     recs: list[Recording | None] = [None] * len(bends)
     if recording:
         if len(recording) != len(bends):
@@ -198,5 +213,5 @@ def loop_cmd(
         sim_rec = None
         if rec is not None:
             sim_rec = evaluate_physics(prof.plant, [rec], [bend])[0].simulated_deg
-        path = plot_open_loop(run, out / f"loop_bend_{bend:03.0f}.png", prof.name, rec, sim_rec)
+        path = plot_open_loop(run, out / loop_plot_name(bend), prof.name, rec, sim_rec)
         console.print(f"wrote {path}")

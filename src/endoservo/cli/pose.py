@@ -11,7 +11,7 @@ import numpy as np
 import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from endoservo.errors import EndoservoError
+from endoservo.errors import EndoservoError, check_int
 from endoservo.io import ensure_output_dir
 from endoservo.scene import BUILTIN_BACKGROUNDS
 
@@ -146,11 +146,11 @@ def evaluate_segmentation_cmd(
     json_path: JsonOpt = None,
 ) -> None:
     """Mean and p10 IoU of the segmentation against ground truth over a grid of poses."""
-    from endoservo.experiments.pose_eval import evaluate_segmentation
+    from endoservo.experiments.pose_eval import check_backgrounds, evaluate_segmentation
     from endoservo.experiments.presets import get_preset
 
     p = get_preset(preset)
-    bgs = background or list(BUILTIN_BACKGROUNDS)
+    bgs = check_backgrounds(background or list(BUILTIN_BACKGROUNDS))
     rows = evaluate_segmentation(bgs, p.segmentation_step_deg, p.database.segmentation)
     console.print(
         rows_table(
@@ -167,6 +167,7 @@ def run_pose_evaluation(est, preset_name: str, backgrounds: list[str], out: Path
     from endoservo.experiments.pose_eval import (
         background_label,
         evaluate_training_images,
+        figure_label,
         pose_rows,
         strip_examples,
         trajectory_task,
@@ -206,7 +207,8 @@ def run_pose_evaluation(est, preset_name: str, backgrounds: list[str], out: Path
     if out is not None:
         for bg in {e.background for e in evals if e.case != "training"}:
             sel = [e for e in evals if e.background == bg]
-            figures[f"fig7_{bg}"] = plot_fig7(sel, out / f"fig7_{bg}.png", f"Fig. 7, {bg}").name
+            name = f"fig7_{figure_label(bg)}"
+            figures[name] = plot_fig7(sel, out / f"{name}.png", f"Fig. 7, {bg}").name
         if db is not None:
             tr = [e for e in evals if e.case == "training"]
             figures["fig7_training"] = plot_fig7(tr, out / "fig7_training.png").name
@@ -218,7 +220,7 @@ def run_pose_evaluation(est, preset_name: str, backgrounds: list[str], out: Path
                 f"est ({e.theta_hat_deg[0]:.0f}, {e.theta_hat_deg[1]:.0f})"
                 for e in ex
             ]
-            name = f"strip_{background_label(bg)}"
+            name = f"strip_{figure_label(bg)}"
             figures[name] = plot_strip(
                 [e.frame for e in ex],
                 [e.mask for e in ex],
@@ -241,9 +243,11 @@ def evaluate_pose_cmd(
     json_path: JsonOpt = None,
 ) -> None:
     """RMSE of θ̂ on the training images, along a sine and along a teleoperation trajectory."""
+    from endoservo.experiments.pose_eval import check_backgrounds
+
     ensure_output_dir(out)
+    bgs = check_backgrounds(background or list(BUILTIN_BACKGROUNDS))  # before the model
     est, _ = load_estimator(model, preset, subgrid)
-    bgs = background or list(BUILTIN_BACKGROUNDS)
     rows, _, figures = run_pose_evaluation(est, preset, bgs, out)
     console.print(
         rows_table(
@@ -266,6 +270,7 @@ def bench_pose(
     """Per-stage and end-to-end latency of one 640x480 frame on one CPU thread."""
     from endoservo.estimation.bench import run_pose_benchmark
 
+    check_int("repeats", repeats, 1, 100_000)  # before the model is loaded (or trained)
     est, _ = load_estimator(model, preset)
     figures = run_pose_benchmark(est, repeats=repeats)
     console.print(json.dumps(figures, indent=2))

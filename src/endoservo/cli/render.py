@@ -9,7 +9,7 @@ import typer
 
 from endoservo.errors import EndoservoError, check_choice
 
-from ._common import console
+from ._common import check_output_file, console
 
 CAMERAS = ("cad", "endoscope")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -28,6 +28,7 @@ def parse_size(text: str) -> tuple[int, int]:
 
 
 def _check_out(path: Path, option: str) -> str:
+    check_output_file(path, option)
     suffix = path.suffix.lower()
     if suffix not in IMAGE_SUFFIXES:
         raise EndoservoError(

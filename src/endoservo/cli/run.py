@@ -179,6 +179,7 @@ def run(
         "table2_jobs": jobs,
         "figures": figures,
         "wall_time_s": time.perf_counter() - start,
+        "cached": False,
     }
     write_json_atomic(work / "config.json", config)
     write_json_atomic(work / "results.json", results)

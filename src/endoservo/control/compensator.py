@@ -83,7 +83,10 @@ RATE_TOLERANCE = 0.02
 ANTI_WINDUP = ("conditional", "back-calculation", "none")
 
 
-def _per_joint(name: str, values: tuple[float, ...], n: int | None = None) -> tuple[float, ...]:
+def _per_joint(
+    name: str, values: tuple[float, ...], n: int | None = None, like: str | None = None
+) -> tuple[float, ...]:
+    """``values`` as floats, one per joint; ``n`` values when given (those of field ``like``)."""
     if isinstance(values, str | bytes):
         raise EndoservoError(f"{name}={values!r} must be a tuple with one number per joint")
     try:
@@ -95,7 +98,12 @@ def _per_joint(name: str, values: tuple[float, ...], n: int | None = None) -> tu
             f"{name}={values!r} must be a tuple with one number per joint"
         ) from None
     if len(vals) == 0 or (n is not None and len(vals) != n):
-        want = "at least one value" if n is None else f"{n} value(s), one per joint"
+        if n is None:
+            want = "at least one value"
+        elif like is None:
+            want = f"{n} value(s), one per joint"
+        else:  # the odd one out may be either field: name both
+            want = f"as many as {like}, which has {n} (one per joint)"
         raise EndoservoError(f"{name}={values!r} has {len(vals)} values; valid: {want}")
     return vals
 
@@ -115,7 +123,7 @@ class JointLimits:
 
     def __post_init__(self) -> None:
         lo = _per_joint("low_deg", self.low_deg)
-        hi = _per_joint("high_deg", self.high_deg, len(lo))
+        hi = _per_joint("high_deg", self.high_deg, len(lo), "low_deg")
         for a, b in zip(lo, hi, strict=True):
             check_range("low_deg", a, -HARD_LIMIT_DEG, HARD_LIMIT_DEG, " deg")
             check_range("high_deg", b, -HARD_LIMIT_DEG, HARD_LIMIT_DEG, " deg")
@@ -209,9 +217,9 @@ class PIDConfig:
     def __post_init__(self) -> None:
         kp = _per_joint("kp", self.kp)
         n = len(kp)
-        ki = _per_joint("ki", self.ki, n)
-        kd = _per_joint("kd", self.kd, n)
-        lim = _per_joint("limit_deg", self.limit_deg, n)
+        ki = _per_joint("ki", self.ki, n, "kp")
+        kd = _per_joint("kd", self.kd, n, "kp")
+        lim = _per_joint("limit_deg", self.limit_deg, n, "kp")
         for name, vals in (("kp", kp), ("ki", ki), ("kd", kd)):
             for v in vals:
                 check_range(name, v, 0.0, 1e4)

@@ -12,6 +12,7 @@ import time
 
 import numpy as np
 
+from endoservo.errors import check_int
 from endoservo.estimation.estimator import FourNetworkEstimator
 from endoservo.parallel import torch_threads
 from endoservo.scene import EndoscopeRenderer, SceneConfig
@@ -38,6 +39,8 @@ def run_pose_benchmark(
     est: FourNetworkEstimator, repeats: int = 200, frames: int = 20, background: str = "colon"
 ) -> dict[str, object]:
     """Time ``repeats`` estimates of 640x480 frames; medians and p99 in ms."""
+    check_int("repeats", repeats, 1, 100_000)
+    check_int("frames", frames, 1, 10_000)
     with torch_threads(1):
         rng = np.random.default_rng(_SEED)
         renderer = EndoscopeRenderer(SceneConfig(), background=background, seed=_SEED)

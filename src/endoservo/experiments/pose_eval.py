@@ -20,6 +20,7 @@ drift are new, and their poses are off the training grid.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -29,10 +30,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from endoservo.dataset import Database
+from endoservo.errors import EndoservoError
 from endoservo.estimation import FourNetworkEstimator
 from endoservo.experiments.master import teleop_trajectory
 from endoservo.experiments.trajectories import THETA1_RANGE_DEG, THETA2_RANGE_DEG, SineTrajectory
 from endoservo.scene import EndoscopeRenderer, SceneConfig
+from endoservo.scene.backgrounds import BUILTIN_BACKGROUNDS, load_background
 from endoservo.vision import SegmentationConfig, iou, segment
 
 FloatArray = NDArray[np.float64]
@@ -179,8 +182,36 @@ def pose_rows(evaluations: Sequence[TrajectoryEvaluation]) -> list[dict[str, obj
 
 def background_label(background: str | Path) -> str:
     """A short label: the built-in name, or the file name of a user image."""
-    p = Path(str(background))
-    return p.name if p.suffix else str(background)
+    text = str(background)
+    return text if text in BUILTIN_BACKGROUNDS else Path(text).name
+
+
+def figure_label(background: str | Path) -> str:
+    """:func:`background_label` made safe for a file name (``tissue.png`` → ``tissue_png``)."""
+    return re.sub(r"[^A-Za-z0-9_-]", "_", background_label(background))
+
+
+def check_backgrounds(backgrounds: Sequence[str | Path]) -> list[str | Path]:
+    """Check every background before any work: each loads, and no two share a label.
+
+    Raises
+    ------
+    EndoservoError
+        For an unknown name or an unreadable file (from
+        :func:`~endoservo.scene.backgrounds.load_background`), or two backgrounds whose
+        labels (rows, figure names) would be the same.
+    """
+    labels = [figure_label(b) for b in backgrounds]
+    twice = sorted({str(b) for b, lab in zip(backgrounds, labels, strict=True)
+                    if labels.count(lab) > 1})  # fmt: skip
+    if twice:
+        raise EndoservoError(
+            f"backgrounds {twice} would share a label in the rows and figure names; valid: "
+            "distinct built-in names and image files with distinct file names"
+        )
+    for bg in backgrounds:
+        load_background(bg, (64, 48))
+    return list(backgrounds)
 
 
 def evaluate_segmentation(

@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 
+from endoservo.errors import check_int
 from endoservo.experiments.trajectories import SineTrajectory
 from endoservo.plant.config import PlantConfig
 from endoservo.plant.tsm import TendonSheathPlant
@@ -22,6 +23,7 @@ def run_plant_benchmark(config: PlantConfig | None = None, repeats: int = 30) ->
     first second. Everything runs in one process, after a warm-up that compiles the
     kernels.
     """
+    check_int("repeats", repeats, 1, 100_000)
     cfg = config or PlantConfig()
     _, cmd = SineTrajectory(periods=2).sample(cfg.dt_s)
     steps = round(1.0 / cfg.dt_s)
