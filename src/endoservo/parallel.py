@@ -98,8 +98,9 @@ def worker_count(threads_per_task: int, n_tasks: int) -> int:
 #: threads against 9-10 ms on one, the p50 5.3-5.6 against 6.0-6.4 ms (``bench loop``,
 #: alternated in one process). One thread costs 3-7 % of the loop's real-time factor for
 #: half the latency tail, and it is what the Table II workers use, so ``experiment`` and
-#: ``bench loop`` run the loop that ``run`` does. The features are bit-identical on any
-#: number of threads.
+#: ``bench loop`` run the loop that ``run`` does. The default preset's features are
+#: bit-identical on one thread or two; the paper preset's larger net differs by about
+#: 6e-8 (torch sums its larger layers in another order on more threads).
 LOOP_TORCH_THREADS: int = 1
 
 

@@ -164,3 +164,22 @@ def test_a_background_file_enters_the_hash_by_its_bytes(tmp_path: Path) -> None:
     photo.unlink()  # gone since the config was made: named, not an OSError traceback
     with pytest.raises(EndoservoError, match=r"backgrounds\[0\]=.*bg.png' cannot be read"):
         cfg.config_hash()
+
+
+def test_a_path_named_like_a_builtin_is_a_file_and_hashed_by_its_bytes(tmp_path, monkeypatch):
+    # load_background reads Path("colon") as a file: it must not share the procedural
+    # colon's hash, and replacing the file must change it
+    monkeypatch.chdir(tmp_path)
+    cv2.imwrite(str(tmp_path / "colon.png"), np.full((48, 64, 3), 200, np.uint8))
+    (tmp_path / "colon.png").rename(tmp_path / "colon")
+    builtin = DatabaseConfig(backgrounds=("colon",)).config_hash()
+    as_file = DatabaseConfig(backgrounds=(Path("colon"),)).config_hash()
+    assert as_file != builtin
+    (tmp_path / "colon").write_bytes(cv2.imencode(".png", np.zeros((48, 64, 3), np.uint8))[1])
+    assert DatabaseConfig(backgrounds=(Path("colon"),)).config_hash() != as_file
+
+
+def test_a_cache_root_that_is_a_file_is_named(tmp_path):
+    (tmp_path / "afile").write_text("not a directory")
+    with pytest.raises(EndoservoError, match=r"database cache directory=.*afile"):
+        build_database(CFG, tmp_path / "afile", progress=False)

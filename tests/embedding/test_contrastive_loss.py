@@ -117,3 +117,22 @@ def test_l2_penalty_counts_conv_kernels_and_has_a_gradient() -> None:
 def test_l2_penalty_refuses_negative_alpha() -> None:
     with pytest.raises(EndoservoError, match=r"alpha=-0.1 is out of range; valid: a finite"):
         l2_penalty(nn.Linear(1, 1), -0.1)
+
+
+@pytest.mark.parametrize(
+    ("y", "f2_bad", "match"),
+    [
+        ([1.0, -1.0], None, r"y holds the label -1.0; valid: 0 \(false pair\) or 1"),
+        ([1.0, float("nan")], None, r"y holds the label nan"),
+        ([1.0, 0.0], float("inf"), r"f2 holds NaN or infinity"),
+    ],
+)
+def test_labels_other_than_0_or_1_and_non_finite_features_are_refused(y, f2_bad, match) -> None:
+    # with ±1 labels the formula would return a negative "loss" (-0.9375 here)
+    f1 = torch.zeros(2, 2)
+    f2 = torch.tensor([[0.3, 0.4], [1.2, 1.6]])
+    if f2_bad is not None:
+        f2[1, 0] = f2_bad
+    for loss in (lambda a, b, t: contrastive_loss(a, b, t), ContrastiveLoss()):
+        with pytest.raises(EndoservoError, match=match):
+            loss(f1, f2, torch.tensor(y))

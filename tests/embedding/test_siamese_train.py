@@ -243,3 +243,12 @@ def test_on_batch_counts_the_batches_this_call_runs(small_pairs, tmp_path: Path)
                   on_batch=lambda *c: calls.append(c))  # fmt: skip
     assert [c[:2] for c in calls] == [(i, 2 * per_epoch) for i in range(1, 2 * per_epoch + 1)]
     assert calls[0][2].startswith("epoch 3/4 loss ")
+
+
+def test_an_unusable_checkpoint_dir_fails_before_training(small_pairs, tmp_path: Path) -> None:
+    (tmp_path / "afile").write_text("not a directory")
+    calls = []
+    with pytest.raises(EndoservoError, match=r"checkpoint_dir=.*afile"):
+        train_siamese(*small_pairs, MODEL, SHORT, tmp_path / "afile", progress=False,
+                      callback=calls.append)  # fmt: skip
+    assert calls == []  # no epoch ran

@@ -203,3 +203,14 @@ def test_bad_index_files_are_refused(tmp_path: Path) -> None:
     (tmp_path / "db" / "index.json").write_text("[1, 2")
     with pytest.raises(EndoservoError, match="is corrupted: not valid JSON"):
         load_index(tmp_path / "db")
+
+
+@pytest.mark.parametrize("name", BACKENDS)
+def test_values_beyond_float32_are_refused_not_cast_to_inf(name: str) -> None:
+    feats = np.array([[0.0, 0.0], [1e39, 0.0], [1.0, 1.0]])
+    labels = np.zeros((3, 2))
+    with pytest.raises(EndoservoError, match=r"features holds 1e\+39 in magnitude"):
+        make_index(name).build(feats, labels)
+    index = make_index(name).build(feats[[0, 2]], labels[[0, 2]])
+    with pytest.raises(EndoservoError, match=r"q holds 1e\+39 in magnitude"):
+        index.query(np.array([[1e39, 0.0]]))

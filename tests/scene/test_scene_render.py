@@ -292,3 +292,21 @@ def test_rendering_works_when_mujoco_was_imported_first() -> None:
     )
     assert proc.returncode == 0, proc.stderr
     assert int(proc.stdout.strip().splitlines()[-1]) > 100
+
+
+def test_bad_sites_sizes_calibrations_and_a_closed_renderer_are_named(cad: CadRenderer) -> None:
+    from endoservo.scene.config import CameraCalibration
+
+    # an unknown site id is -1, which would index the last site (the tip) silently
+    with pytest.raises(EndoservoError, match=r"unknown site\(s\) \['tipp'\]; valid: .*tip"):
+        cad.project(20.0, -10.0, sites=["tipp"])
+    for size in ((0, 0), "640x480"):
+        with pytest.raises(EndoservoError, match="size"):
+            cad.project(20.0, -10.0, size=size)  # type: ignore[arg-type]
+    # monotonic radially, but OpenCV's undistortion does not converge at the border
+    with pytest.raises(EndoservoError, match=r"the lens \(k1=-0.6.*cannot be inverted"):
+        CameraCalibration(k1=-0.6, k2=0.0, k3=2.0)
+    endo = EndoscopeRenderer(SceneConfig(), background="colon", seed=0)
+    endo.close()
+    with pytest.raises(EndoservoError, match="closed; create a new one"):
+        endo.render(0.0, 0.0)

@@ -55,7 +55,7 @@ from safetensors.numpy import save as st_save
 
 from endoservo import __version__
 from endoservo.errors import EndoservoError, check_finite, check_int, check_range
-from endoservo.io import read_format_record, staging_dir
+from endoservo.io import ensure_output_dir, read_format_record, staging_dir
 from endoservo.plant.config import EncoderConfig
 from endoservo.scene import BUILTIN_BACKGROUNDS, CadRenderer, EndoscopeRenderer, SceneConfig
 from endoservo.vision import SegmentationConfig, segment
@@ -190,8 +190,8 @@ class DatabaseConfig:
         }
         files = {}
         for i, b in enumerate(self.backgrounds):
-            if str(b) in BUILTIN_BACKGROUNDS:
-                continue
+            if isinstance(b, str) and b in BUILTIN_BACKGROUNDS:
+                continue  # procedural (a Path("colon") is a file, as load_background reads it)
             try:
                 files[str(b)] = hashlib.sha256(Path(b).read_bytes()).hexdigest()
             except OSError as exc:
@@ -400,7 +400,7 @@ def build_database(config: DatabaseConfig, root: str | Path, progress: bool = Tr
             return load_database(final, config)
         except EndoservoError:
             pass  # untrusted: rebuild below and replace it
-    root.mkdir(parents=True, exist_ok=True)
+    ensure_output_dir(root, "the database cache directory")
     tmp = staging_dir(root, f".tmp-{key}-")
     try:
         arrays = _render_all(config, progress)

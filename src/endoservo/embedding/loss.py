@@ -43,6 +43,15 @@ def _check(f1: torch.Tensor, f2: torch.Tensor, y: torch.Tensor) -> None:
         raise EndoservoError(
             f"y has shape {tuple(y.shape)}; expected ({f1.shape[0]},), one label per pair"
         )
+    # one reduction each: the loss runs on every training batch
+    if not bool(((y == 0) | (y == 1)).all()):
+        bad = y[~((y == 0) | (y == 1))][0].item()
+        raise EndoservoError(
+            f"y holds the label {bad!r}; valid: 0 (false pair) or 1 (true pair), not ±1"
+        )
+    for name, t in (("f1", f1), ("f2", f2)):
+        if not bool(torch.isfinite(t).all()):
+            raise EndoservoError(f"{name} holds NaN or infinity; features must be finite")
 
 
 def contrastive_loss(

@@ -8,9 +8,12 @@ thread count are restored afterwards.
 With a ``checkpoint_dir`` it is resumable: after every epoch it writes the model,
 optimizer and scheduler state (safetensors tensors + JSON; no pickle) atomically. A
 later call with the same directory, configuration and data resumes after the last
-finished epoch and ends with the same weights as an uninterrupted run. A checkpoint made
-with another configuration, architecture or data set is refused. ``epochs`` and
-``num_threads`` may change between calls (train longer by raising ``epochs``).
+finished epoch and ends with the same weights as an uninterrupted run with the same
+thread count. A checkpoint made with another configuration, architecture or data set is
+refused. ``epochs`` and ``num_threads`` may change between calls (train longer by
+raising ``epochs``); but torch's CPU kernels may sum in another order on another number
+of threads, so weights trained (or resumed) on another thread count differ by rounding
+(about 1e-7 here), and ``num_threads=0`` (torch's default) ties the weights to the host.
 
 Two practical notes. With the paper's α = 0.01 the L2 term of the default network is
 about 12.8 at initialisation, against at most margin²/2 = 0.5 for the contrastive term,
@@ -42,7 +45,7 @@ from endoservo.embedding.checkpoint import (
 from endoservo.embedding.loss import contrastive_loss, l2_penalty
 from endoservo.embedding.model import SiameseConfig, SiameseNet, architecture_hash
 from endoservo.errors import EndoservoError, check_choice, check_int, check_positive, check_range
-from endoservo.io import read_json, write_json_atomic
+from endoservo.io import ensure_output_dir, read_json, write_json_atomic
 from endoservo.parallel import torch_threads
 
 __all__ = ["EpochInfo", "TrainConfig", "TrainResult", "train_siamese"]
@@ -347,6 +350,8 @@ def train_siamese(
     y_np = _check_pairs(pairs_x1, pairs_x2, labels, model_config.input_size)
     tc = train_config
     directory = None if checkpoint_dir is None else Path(checkpoint_dir)
+    if directory is not None:  # fail now, not after the first epoch
+        ensure_output_dir(directory, "checkpoint_dir")
     compat = _compat(model_config, tc, _fingerprint(pairs_x1, pairs_x2, y_np))
     n = pairs_x1.shape[0]
     y_all = torch.from_numpy(y_np)

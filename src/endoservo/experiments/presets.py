@@ -32,7 +32,7 @@ from endoservo.embedding import SiameseConfig, TrainConfig
 from endoservo.errors import EndoservoError, check_choice, check_positive
 from endoservo.estimation import FourNetworkEstimator, train_estimator
 from endoservo.estimation.estimator import training_jobs
-from endoservo.io import staging_dir
+from endoservo.io import ensure_output_dir, staging_dir
 
 PRESET_NAMES = ("quick", "default", "paper")
 
@@ -195,7 +195,7 @@ def ensure_model(
         progress=progress,
         jobs=training_jobs(preset.train, len(preset.theta1_splits) + 1) if jobs is None else jobs,
     )
-    target.parent.mkdir(parents=True, exist_ok=True)
+    ensure_output_dir(target.parent, "the model cache directory")
     tmp = staging_dir(target.parent, f".{target.name}.")
     try:
         est.save(tmp)

@@ -156,6 +156,10 @@ def _rank(
     return np.take_along_axis(cand, order, 1), np.take_along_axis(sq, order, 1)
 
 
+#: Features are stored and compared as float32; larger values would become inf.
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
 def _check_array(name: str, x: object, width: int | None = None) -> np.ndarray:
     if not isinstance(x, np.ndarray):
         raise EndoservoError(f"{name} is a {type(x).__name__}; expected a numpy array")
@@ -170,6 +174,11 @@ def _check_array(name: str, x: object, width: int | None = None) -> np.ndarray:
         )
     if not np.all(np.isfinite(x)):
         raise EndoservoError(f"{name} contains NaN or infinite values; expected finite values")
+    if x.size and x.dtype.itemsize > 4 and np.max(np.abs(x)) > _FLOAT32_MAX:
+        raise EndoservoError(
+            f"{name} holds {float(np.max(np.abs(x))):g} in magnitude; valid: within float32's "
+            f"range (|x| <= {_FLOAT32_MAX:g}), to which features are cast"
+        )
     return x
 
 

@@ -107,6 +107,12 @@ class CameraCalibration:
                 f"{r_corner:.3f}); valid: coefficients whose radial map is monotonic to the "
                 "image corners"
             )
+        if self.has_distortion:
+            # OpenCV's iterative undistortion must also converge out to the border, or the
+            # renderers would fail to build their lens maps
+            from endoservo.scene.lens import canvas_extent
+
+            canvas_extent(self)
 
     @property
     def camera_matrix(self) -> np.ndarray:

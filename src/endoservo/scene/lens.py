@@ -23,6 +23,8 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+from endoservo.errors import EndoservoError
+
 from .config import CameraCalibration
 
 #: Extra border of the render canvas beyond the undistorted image's extent, in native px.
@@ -68,7 +70,12 @@ def undistort_pixels(calib: CameraCalibration, u: np.ndarray, v: np.ndarray) -> 
             und = cv2.undistortPoints(pts, k, d, R=None, P=None, criteria=_UNDISTORT_CRITERIA)
         err = np.abs(distort_normalized(calib, und.reshape(-1, 2)) - pts.reshape(-1, 2)).max()
         if not err < 1e-3:
-            raise RuntimeError(f"lens undistortion did not converge (max error {err:.3g} px)")
+            raise EndoservoError(
+                f"the lens (k1={calib.k1}, k2={calib.k2}, k3={calib.k3}, p1={calib.p1}, "
+                f"p2={calib.p2}) cannot be inverted over the image: OpenCV's undistortion "
+                f"leaves {err:.3g} px; valid: a distortion that OpenCV can undistort to "
+                "1e-3 px out to the image border"
+            )
     else:
         und = np.empty_like(pts)
         und[..., 0] = (pts[..., 0] - calib.cx_px) / calib.fx_px

@@ -21,6 +21,8 @@ import mujoco  # MUJOCO_GL was set by endoservo.scene.__init__, which runs first
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from endoservo.errors import EndoservoError
+
 from .config import CameraMount, InstrumentGeometry, MismatchConfig, check_angles
 
 CAMERA_NAME = "endoscope"
@@ -284,4 +286,8 @@ class InstrumentModel:
         if names is None:
             return self.data.site_xpos.copy()
         ids = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, n) for n in names]
+        if min(ids, default=0) < 0:  # -1 would silently index the last site
+            unknown = [n for n, i in zip(names, ids, strict=True) if i < 0]
+            valid = [self.model.site(i).name for i in range(self.model.nsite)]
+            raise EndoservoError(f"unknown site(s) {unknown}; valid: {', '.join(valid)}")
         return self.data.site_xpos[ids].copy()

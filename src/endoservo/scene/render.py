@@ -108,6 +108,8 @@ class _InstrumentView:
         ndarray
             Shape (N, 2), float64 ``(u, v)`` pixels, lens distortion included.
         """
+        if size is not None:
+            size = _check_size(size)
         self._model.set_pose(theta1_deg, theta2_deg)
         pts = self._model.site_positions(sites or [TIP_SITE])
         rot, trans = self._model.camera_extrinsics()
@@ -279,6 +281,7 @@ class EndoscopeRenderer(_InstrumentView):
         )
         self._lens = LensMap.build(calib, self.size)
         self._canvas = GLCanvas(self._model.model, self._model.camera_id, self._lens.canvas_size)
+        self._closed = False
         cw, ch = self._lens.canvas_size
         self._layer_src = np.empty((ch, cw, 4), np.uint8)
         self._background = np.ascontiguousarray(bg)
@@ -356,6 +359,8 @@ class EndoscopeRenderer(_InstrumentView):
         EndoscopeFrame
             The image (uint8 RGB, (480, 640, 3)) and its ground-truth mask.
         """
+        if self._closed:
+            raise EndoservoError("this EndoscopeRenderer is closed; create a new one to render")
         t1, t2 = check_angles(theta1_deg, theta2_deg)
         lim = MAX_JOINT_SPEED_DEG_S
         v1 = check_range("theta1_vel_deg_s", theta1_vel_deg_s, -lim, lim, " deg/s")
@@ -454,5 +459,6 @@ class EndoscopeRenderer(_InstrumentView):
         )
 
     def close(self) -> None:
-        """Free the GL canvas."""
+        """Free the GL canvas; :meth:`render` refuses to run afterwards."""
         self._canvas.close()
+        self._closed = True
