@@ -45,6 +45,19 @@ def check_finite(name: str, value: float) -> float:
     return x
 
 
+def as_float_array(name: str, value: Any, expected: str = "numbers") -> np.ndarray:
+    """``value`` as a float64 array; a value NumPy cannot convert is named, not raised on.
+
+    ``expected`` says what was wanted, for the message (``"degrees"``).
+    """
+    try:
+        return np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise EndoservoError(
+            f"{name}={value!r} is not a number or an array of numbers; expected {expected}"
+        ) from None
+
+
 def check_positive(name: str, value: float, *, allow_zero: bool = False) -> float:
     """Return ``value`` if it is finite and > 0 (or >= 0 with ``allow_zero``), else raise."""
     x = check_finite(name, value)

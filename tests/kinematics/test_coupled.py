@@ -115,5 +115,5 @@ def test_errors_name_the_value_given_and_refuse_non_numbers():
         wire_length_b_mm(120.0, CFG)
     with pytest.raises(EndoservoError, match=r"theta_deg='ten' is not a number"):
         motors_from_joint_deg("ten", CFG)
-    with pytest.raises(EndoservoError, match=r"theta_cmd_deg=\['1', 'x'\] is not an array"):
+    with pytest.raises(EndoservoError, match=r"theta_cmd_deg=\['1', 'x'\] is not a number"):
         TendonSheathPlant(PlantConfig(), 0.0).step(["1", "x"])

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from endoservo.errors import EndoservoError, check_finite, check_positive
+from endoservo.errors import EndoservoError, as_float_array, check_finite, check_positive
 
 FloatArray = NDArray[np.float64]
 
@@ -98,12 +98,7 @@ class KinematicsConfig:
 
 
 def _angles_rad(theta_deg: ArrayLike, name: str = "theta_deg") -> FloatArray:
-    try:
-        theta = np.asarray(theta_deg, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise EndoservoError(
-            f"{name}={theta_deg!r} is not a number or an array of numbers; expected degrees"
-        ) from None
+    theta = as_float_array(name, theta_deg, "degrees")
     if not np.all(np.isfinite(theta)):
         raise EndoservoError(f"{name} contains non-finite values; expected finite angles in deg")
     if np.any(np.abs(theta) > MAX_JOINT_DEG):

@@ -15,7 +15,7 @@ from typing import Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from endoservo.errors import EndoservoError
+from endoservo.errors import EndoservoError, as_float_array
 from endoservo.kinematics import joint_from_motors_deg, motors_from_joint_deg
 from endoservo.plant import physics
 from endoservo.plant.config import PlantConfig, check_sheath_bend_deg, total_bend_rad
@@ -127,12 +127,7 @@ class Plant(Protocol):
 
 def check_commands(theta_cmd_deg: FloatArray, n_joints: int, *, trajectory: bool) -> FloatArray:
     """Validate joint commands: shape (J,) or (T, J), finite, within ±90°."""
-    try:
-        cmd = np.asarray(theta_cmd_deg, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise EndoservoError(
-            f"theta_cmd_deg={theta_cmd_deg!r} is not an array of numbers; expected degrees"
-        ) from None
+    cmd = as_float_array("theta_cmd_deg", theta_cmd_deg, "degrees")
     want = "(T, J)" if trajectory else "(J,)"
     if cmd.ndim != (2 if trajectory else 1) or cmd.shape[-1] != n_joints:
         raise EndoservoError(
