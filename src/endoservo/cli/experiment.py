@@ -69,12 +69,12 @@ def experiment(
         sine_evaluation_mask,
     )
     from endoservo.experiments.master import load_master_csv, teleop_trajectory
+    from endoservo.experiments.pose_eval import check_backgrounds
     from endoservo.experiments.table2 import run_trial
     from endoservo.experiments.trajectories import SineTrajectory
     from endoservo.parallel import LOOP_TORCH_THREADS, torch_threads
     from endoservo.plant.config import check_sheath_bend_deg
     from endoservo.plots.fig8 import plot_fig8
-    from endoservo.scene.backgrounds import load_background
 
     from .run import _write_csv
 
@@ -82,7 +82,7 @@ def experiment(
     check_sheath_bend_deg(sheath_deg, "sheath_deg")
     prof = load_profile(profile)
     base = loop_config(loop_config_path, prof.plant.n_joints, prof.plant.dt_s)
-    load_background(background)  # a bad name or file fails now, not after the model is built
+    check_backgrounds([background])  # a bad name or file fails now, not after the model
     ensure_output_dir(out)
     dt = prof.plant.dt_s
     sine = SineTrajectory()
