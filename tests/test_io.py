@@ -4,7 +4,14 @@ path is a clear error naming it."""
 import pytest
 
 from endoservo.errors import EndoservoError
-from endoservo.io import atomic_write, ensure_output_dir, write_bytes_atomic, write_text_atomic
+from endoservo.io import (
+    atomic_write,
+    ensure_output_dir,
+    replace_dir,
+    staging_dir,
+    write_bytes_atomic,
+    write_text_atomic,
+)
 
 
 def test_atomic_write_creates_parents_and_leaves_no_temporary(tmp_path):
@@ -43,3 +50,32 @@ def test_ensure_output_dir(tmp_path):
     with pytest.raises(EndoservoError, match=r"--json=.* cannot be created or written to"):
         ensure_output_dir(blocker / "sub", "--json")
     assert [p.name for p in ensure_output_dir(tmp_path / "new" / "dir").iterdir()] == []
+
+
+def test_replace_dir_leaves_nothing_of_the_old_directory(tmp_path):
+    dest = tmp_path / "run"
+    (dest / "sub").mkdir(parents=True)
+    (dest / "stale.csv").write_text("old")
+    (dest / "sub" / "stale.png").write_text("old")
+    (dest / "results.json").write_text("old")
+    new = staging_dir(tmp_path, ".run.")
+    (new / "results.json").write_text("new")
+    assert replace_dir(new, dest) == dest
+    assert sorted(p.name for p in dest.iterdir()) == ["results.json"]
+    assert (dest / "results.json").read_text() == "new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no staging, no old copy
+    fresh = staging_dir(tmp_path, ".other.")
+    (fresh / "a.txt").write_text("a")
+    replace_dir(fresh, tmp_path / "absent")  # a destination that does not exist yet
+    assert (tmp_path / "absent" / "a.txt").read_text() == "a"
+
+
+def test_replace_dir_that_fails_puts_the_old_directory_back(tmp_path):
+    dest = tmp_path / "run"
+    dest.mkdir()
+    (dest / "results.json").write_text("old")
+    with pytest.raises(FileNotFoundError):
+        replace_dir(tmp_path / "never-made", dest)
+    assert [p.name for p in dest.iterdir()] == ["results.json"]
+    assert (dest / "results.json").read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -83,6 +84,37 @@ def staging_dir(parent: str | os.PathLike[str], prefix: str) -> Path:
     tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
     os.chmod(tmp, 0o777 & ~_umask())
     return tmp
+
+
+def replace_dir(staging: str | os.PathLike[str], dest: str | os.PathLike[str]) -> Path:
+    """Move the finished directory ``staging`` onto ``dest``, replacing what was there.
+
+    ``staging`` must be on the same filesystem as ``dest`` (make it with
+    :func:`staging_dir` in ``dest``'s parent). The old ``dest`` is first renamed aside and
+    deleted only once the new one is in place, so ``dest`` holds either the old directory
+    or the new one, never a mixture, and no file of the old one survives in the new.
+    (Between the two renames ``dest`` is briefly absent.)
+
+    Returns
+    -------
+    Path
+        ``dest``.
+    """
+    src, target = Path(staging), Path(dest)
+    old = None
+    if target.exists():
+        old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", dir=target.parent))
+        os.rename(target, old / target.name)  # a rename within the parent: no copy
+    try:
+        os.rename(src, target)
+    except BaseException:
+        if old is not None:  # put the old directory back
+            os.rename(old / target.name, target)
+            shutil.rmtree(old, ignore_errors=True)
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+    return target
 
 
 def ensure_output_dir(path: str | os.PathLike[str], option: str = "--out") -> Path:

@@ -222,12 +222,46 @@ def test_run_quick_writes_the_documented_results_and_reuses_them(cache, tmp_path
     # the saved config is a loop config: feeding it back gives the loop that ran
     assert load_loop_config(out / "config.json") == ClosedLoopConfig()
     assert (out / "report.md").is_file() and (out / "fig8.png").is_file()
-    again = invoke("run", "--preset", "quick", "--out", str(tmp_path / "again"))
+    # an earlier run in --out, with a file this run does not write: the run replaces it all
+    earlier = tmp_path / "again"
+    earlier.mkdir()
+    (earlier / "config.json").write_text(json.dumps({"source": "x", "preset": {}, "loop": {}}))
+    (earlier / "timeseries_none_270.csv").write_text("stale")
+    again = invoke("run", "--preset", "quick", "--out", str(earlier))
     assert "identical run found in the cache" in again
+    assert sorted(p.name for p in earlier.iterdir()) == sorted(p.name for p in out.iterdir())
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging left
+    runs = sorted(p.name for p in (cache / "runs").iterdir())
+    assert len(runs) == 1 and not runs[0].startswith(".")  # the one published run, no work dir
     reused = json.loads((tmp_path / "again" / "results.json").read_text())
     assert reused["cached"] and reused["table2"] == results["table2"]
     report = (tmp_path / "again" / "report.md").read_text()
     assert f"wall time {reused['wall_time_s'] / 60:.1f} min (cached results)." in report
+
+
+@pytest.mark.parametrize("where", ["foreign", "cwd", "cache"])
+def test_run_refuses_an_out_it_would_destroy(tmp_path, monkeypatch, where):
+    """A run replaces its --out: a directory of other files, the current directory or one
+    holding the cache is refused before any work, and left as it was."""
+    monkeypatch.setenv("ENDOSERVO_CACHE", str(tmp_path / "cache"))
+    home = tmp_path / "home"
+    home.mkdir()
+    (home / "notes.txt").write_text("mine")
+    if where == "cwd":
+        (home / "notes.txt").unlink()  # even an empty current directory
+        monkeypatch.chdir(home)
+        out, match = ".", "is \\(or contains\\) the current directory"
+    elif where == "cache":
+        (home / "notes.txt").unlink()
+        monkeypatch.setenv("ENDOSERVO_CACHE", str(home / "cache"))
+        out, match = str(home), "is \\(or contains\\) the cache"
+    else:
+        out, match = str(home), "holds files that are not an endoservo run"
+    with pytest.raises(EndoservoError, match=match):
+        runner.invoke(app, ["run", "--preset", "quick", "--out", out], catch_exceptions=False)
+    # left as it was, and refused before the database or the model (no cache made)
+    assert sorted(p.name for p in home.iterdir()) == (["notes.txt"] if where == "foreign" else [])
+    assert not (tmp_path / "cache").exists()
 
 
 def test_table2_trials_in_parallel_equal_the_serial_ones(cache):

@@ -6,14 +6,17 @@
 4. write ``DIR/results.json``, ``DIR/report.md``, the figures, the time series and the
    exact config.
 
-An identical second run (same preset, profile, options and endoservo version) reuses the
-whole cached run directory.
+The run is built in a directory of its own in the cache and, once complete, copied beside
+``DIR`` and renamed onto it: ``DIR`` holds a whole run or its earlier content, never a
+mixture. An identical second run (same preset, profile, options and endoservo source)
+reuses the whole cached run directory.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import time
 from pathlib import Path
@@ -23,8 +26,14 @@ import numpy as np
 import typer
 
 from endoservo import __version__
-from endoservo.errors import check_choice
-from endoservo.io import ensure_output_dir, write_json_atomic, write_text_atomic
+from endoservo.errors import EndoservoError, check_choice
+from endoservo.io import (
+    ensure_output_dir,
+    replace_dir,
+    staging_dir,
+    write_json_atomic,
+    write_text_atomic,
+)
 from endoservo.parallel import jobs_from_env, worker_count
 from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile
 
@@ -71,6 +80,71 @@ def _write_csv(path: Path, columns: dict[str, np.ndarray], every: int = 10) -> N
     write_text_atomic(path, "\n".join(lines) + "\n")
 
 
+def check_run_out(out: Path) -> Path:
+    """Check that ``--out`` may be replaced by a run, and create it if it is new.
+
+    A run replaces the whole directory, so that no file of an earlier run (a bend or a
+    background that this one does not have) is left beside the new results. Only a new
+    or empty directory, or one that holds an earlier run (its ``config.json`` names the
+    source and preset), may be replaced; anything else is refused before any work.
+
+    Raises
+    ------
+    EndoservoError
+        If ``out`` is a file, is not writable, is or contains the current directory or
+        the cache, or holds files that are not an endoservo run.
+    """
+    from endoservo.experiments.presets import cache_root
+
+    ensure_output_dir(out)
+    for kept, what in ((Path.cwd(), "the current directory"), (cache_root(), "the cache")):
+        if kept.resolve().is_relative_to(out.resolve()):
+            raise EndoservoError(
+                f"--out={str(out)!r} is (or contains) {what}, and a run replaces its --out; "
+                "valid: a directory of its own, such as runs/default"
+            )
+    if not any(out.iterdir()):
+        return out
+    try:
+        previous = json.loads((out / "config.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        previous = None
+    if not (isinstance(previous, dict) and {"source", "preset", "loop"} <= set(previous)):
+        raise EndoservoError(
+            f"--out={str(out)!r} holds files that are not an endoservo run (no run "
+            "config.json), and a run replaces the whole directory; valid: a new or empty "
+            "directory, or an earlier run's"
+        )
+    return out
+
+
+def _stage_out(out: Path, source: Path) -> Path:
+    """A copy of the run directory ``source`` beside ``out``, for :func:`replace_dir`."""
+    stage = staging_dir(out.resolve().parent, f".{out.resolve().name}.")
+    try:
+        shutil.copytree(source, stage, dirs_exist_ok=True)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise
+    return stage
+
+
+def _publish(work: Path, cached: Path) -> None:
+    """Rename the finished run ``work`` to its cache directory ``cached``.
+
+    An identical run that finished first has already published the same results; then
+    ``work`` is discarded. A leftover without ``results.json`` is replaced.
+    """
+    if cached.exists() and not (cached / "results.json").is_file():
+        shutil.rmtree(cached, ignore_errors=True)
+    try:
+        os.rename(work, cached)
+    except OSError:
+        if not (cached / "results.json").is_file():
+            raise
+        shutil.rmtree(work, ignore_errors=True)
+
+
 def run(
     preset: Annotated[str, typer.Option(help="quick, default or paper.")] = "default",
     out: Annotated[Path, typer.Option(help="Run directory.")] = Path("runs/default"),
@@ -96,7 +170,7 @@ def run(
 
     check_choice("preset", preset, PRESETS)
     jobs_from_env()  # a bad $ENDOSERVO_JOBS fails now, not after the model is loaded
-    ensure_output_dir(out)
+    check_run_out(out)
     start = time.perf_counter()
     pose_preset = get_preset(preset)
     prof = load_profile(profile)
@@ -115,78 +189,85 @@ def run(
     key = hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()
     cached = cache_root() / "runs" / key[:16]
     if (cached / "results.json").is_file():
-        shutil.copytree(cached, out, dirs_exist_ok=True)
-        results = json.loads((out / "results.json").read_text())
+        stage = _stage_out(out, cached)
+        results = json.loads((stage / "results.json").read_text())
         results["cached"] = True
+        results["wall_time_s"] = time.perf_counter() - start
+        write_json_atomic(stage / "results.json", results)
+        write_report(results, stage)  # says "cached", with this call's wall time
+        replace_dir(stage, out)
         console.print(f"identical run found in the cache ({cached}); copied to {out}")
         _print_summary(results)
-        results["wall_time_s"] = time.perf_counter() - start
-        write_json_atomic(out / "results.json", results)
-        write_report(results, out)  # says "cached", with this call's wall time
         return
 
     est, model_path = ensure_model(pose_preset, jobs=None)[:2]
     console.print(f"model: {model_path}")
-    work = cached.with_name(cached.name + ".partial")
-    shutil.rmtree(work, ignore_errors=True)
-    work.mkdir(parents=True)
-    console.print("[bold]Fig. 7: pose estimation[/]")
-    pose_rows, _, figures = run_pose_evaluation(est, preset, list(BUILTIN_BACKGROUNDS), work)
-    seg_rows = evaluate_segmentation(
-        BUILTIN_BACKGROUNDS, pose_preset.segmentation_step_deg, pose_preset.database.segmentation
-    )
-    console.print("[bold]Table II: closed loop[/]")
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        TimeElapsedColumn(),
-        console=console,
-        transient=True,
-    ) as bar:
-        task = bar.add_task("trials", total=None)
-        jobs = worker_count(1, len(loop["bends"]) * len(COMPENSATORS) * loop["trials"])
-        table = run_table2(
-            prof.plant,
-            loop["bends"],
-            COMPENSATORS,
-            loop["trials"],
-            base,
-            traj,
-            estimator=est,
-            background=loop["background"],
-            on_trial=lambda label: bar.update(task, description=label, advance=1),
-            jobs=jobs,
+    ensure_output_dir(cached.parent, "the run cache directory")
+    # a directory of this process's own: two identical runs at once do not share one
+    work = staging_dir(cached.parent, f".{cached.name}.")
+    try:
+        console.print("[bold]Fig. 7: pose estimation[/]")
+        pose_rows, _, figures = run_pose_evaluation(est, preset, list(BUILTIN_BACKGROUNDS), work)
+        seg_rows = evaluate_segmentation(
+            BUILTIN_BACKGROUNDS,
+            pose_preset.segmentation_step_deg,
+            pose_preset.database.segmentation,
         )
-    figures["fig8"] = plot_fig8(table.examples, loop["bends"], traj, work / "fig8.png").name
-    for (bend, comp), res in table.examples.items():
-        _write_csv(work / f"timeseries_{comp}_{bend:03.0f}.csv", res.columns())
-    lat = table.vision_latency_ms
-    results = {
-        "version": __version__,
-        "preset": preset,
-        "profile": prof.name,
-        "model": str(model_path),
-        "trials": loop["trials"],
-        "table2": table.rows,
-        "table2_trials": table.trial_rows,
-        "rmse_reduction": rmse_reduction(table.rows),
-        "pose": pose_rows,
-        "segmentation": seg_rows,
-        "latency_ms": {
-            "p50": float(np.percentile(lat, 50)) if lat.size else None,
-            "p99": float(np.percentile(lat, 99)) if lat.size else None,
-        },
-        "table2_jobs": jobs,
-        "figures": figures,
-        "wall_time_s": time.perf_counter() - start,
-        "cached": False,
-    }
-    write_json_atomic(work / "config.json", config)
-    write_json_atomic(work / "results.json", results)
-    write_report(results, work)
-    shutil.rmtree(cached, ignore_errors=True)
-    work.rename(cached)
-    shutil.copytree(cached, out, dirs_exist_ok=True)
+        console.print("[bold]Table II: closed loop[/]")
+        with Progress(
+            TextColumn("{task.description}"),
+            BarColumn(),
+            TimeElapsedColumn(),
+            console=console,
+            transient=True,
+        ) as bar:
+            task = bar.add_task("trials", total=None)
+            jobs = worker_count(1, len(loop["bends"]) * len(COMPENSATORS) * loop["trials"])
+            table = run_table2(
+                prof.plant,
+                loop["bends"],
+                COMPENSATORS,
+                loop["trials"],
+                base,
+                traj,
+                estimator=est,
+                background=loop["background"],
+                on_trial=lambda label: bar.update(task, description=label, advance=1),
+                jobs=jobs,
+            )
+        figures["fig8"] = plot_fig8(table.examples, loop["bends"], traj, work / "fig8.png").name
+        for (bend, comp), res in table.examples.items():
+            _write_csv(work / f"timeseries_{comp}_{bend:03.0f}.csv", res.columns())
+        lat = table.vision_latency_ms
+        results = {
+            "version": __version__,
+            "preset": preset,
+            "profile": prof.name,
+            "model": str(model_path),
+            "trials": loop["trials"],
+            "table2": table.rows,
+            "table2_trials": table.trial_rows,
+            "rmse_reduction": rmse_reduction(table.rows),
+            "pose": pose_rows,
+            "segmentation": seg_rows,
+            "latency_ms": {
+                "p50": float(np.percentile(lat, 50)) if lat.size else None,
+                "p99": float(np.percentile(lat, 99)) if lat.size else None,
+            },
+            "table2_jobs": jobs,
+            "figures": figures,
+            "wall_time_s": time.perf_counter() - start,
+            "cached": False,
+        }
+        write_json_atomic(work / "config.json", config)
+        write_json_atomic(work / "results.json", results)
+        write_report(results, work)
+        stage = _stage_out(out, work)
+        replace_dir(stage, out)
+        _publish(work, cached)
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
     _print_summary(results)
     console.print(
         f"wrote {out / 'results.json'} and {out / 'report.md'} "
