@@ -102,6 +102,69 @@ def test_subgrid_refines_each_angle_within_half_a_step(
         with_subgrid(est, "yes")  # type: ignore[arg-type]
 
 
+def test_every_render_whose_theta1_is_found_gets_its_own_theta2(
+    trained: tuple[Database, FourNetworkEstimator, Path],
+) -> None:
+    """A CAD render is at feature distance 0 from itself. A render at theta2 = 0 is therefore
+    found exactly by N_theta1. Once theta1_hat is its theta1, it is found exactly among the
+    theta2 renders too, provided the theta2 net is the split's own; any other net's features
+    would not match the split's index. Every split's net must be used."""
+    db, est, _ = trained
+    grid = with_subgrid(est, False)
+    used, found = set(), 0
+    for mask, (t1, t2) in zip(db.xr, db.xr_labels, strict=True):
+        out = grid.estimate_mask(mask)
+        if t2 == 0.0:
+            assert out.theta1_deg == t1
+        if out.theta1_deg == t1:
+            found += 1
+            assert out.theta2_deg == t2, (t1, t2)
+            (net,) = [k for k in grid.last_stage_ms if k.startswith("embed_theta2_")]
+            assert net == f"embed_theta2_{grid.split_of(t1) + 1}"
+            used.add(net)
+    assert used == {"embed_theta2_1", "embed_theta2_2", "embed_theta2_3"}
+    assert found >= db.xr.shape[0] // 2
+
+
+def test_splits_must_cover_every_theta1_render(
+    trained: tuple[Database, FourNetworkEstimator, Path], tmp_path: Path
+) -> None:
+    """Splits with a gap would answer theta2 from another theta1's renders: refused at
+    construction, before training, and in a saved record that no longer matches its
+    features."""
+    db, est, _ = trained
+    gap = ((-5.0, 10.0), (11.0, 30.0), (31.0, 40.0))  # leaves theta1 = 45 (10° grid)
+    with pytest.raises(EndoservoError, match=r"theta1 = 45 deg outside every split"):
+        FourNetworkEstimator(est.theta1_net, est.theta2_nets, db.xr, db.xr_labels, gap)
+    with pytest.raises(EndoservoError, match=r"theta1 = 45 deg outside every split"):
+        train_estimator(db, MODEL, TRAIN, tmp_path / "ckpt", theta1_splits=gap, progress=False)
+    with pytest.raises(EndoservoError, match="index backend 'kd-tree' is unknown"):
+        train_estimator(db, MODEL, TRAIN, tmp_path / "ckpt", index="kd-tree", progress=False)
+    assert not (tmp_path / "ckpt").exists()  # refused before any net was trained
+    est.save(tmp_path / "est")
+    for key, value, match in [
+        ("theta1_splits_deg", [[-5, 20], [21, 35], [36, 50]], "theta2_1 features do not match"),
+        ("image_size", 999, "image_size=999, but its nets take 32 px masks"),
+    ]:
+        record = json.loads((tmp_path / "est" / "estimator.json").read_text())
+        record[key] = value
+        (tmp_path / "bad").mkdir(exist_ok=True)
+        shutil.copytree(tmp_path / "est", tmp_path / "bad", dirs_exist_ok=True)
+        (tmp_path / "bad" / "estimator.json").write_text(json.dumps(record))
+        with pytest.raises(EndoservoError, match=match):
+            FourNetworkEstimator.load(tmp_path / "bad")
+
+
+def test_save_onto_a_file_is_a_clear_error(
+    trained: tuple[Database, FourNetworkEstimator, Path], tmp_path: Path
+) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    for target in (blocker, blocker / "sub"):
+        with pytest.raises(EndoservoError, match="path_dir="):
+            trained[1].save(target)
+
+
 @pytest.mark.parametrize(
     "angles", [(0.0, 2.0, 4.0), (-2.0, 0.0, 2.0), (0.0, 1.0, 3.0), (10.0, 12.5, 13.0)]
 )
@@ -284,3 +347,20 @@ def test_train_rejects_bad_jobs(trained: tuple[Database, FourNetworkEstimator, P
     db = trained[0]
     with pytest.raises(EndoservoError, match="jobs=0 is out of range"):
         train_estimator(db, MODEL, TRAIN, progress=False, jobs=0)
+
+
+def test_pose_benchmark_times_the_estimator_it_is_given(
+    trained: tuple[Database, FourNetworkEstimator, Path], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from endoservo.estimation import bench
+
+    timed: list[FourNetworkEstimator] = []
+    copy = bench._with_backend
+    monkeypatch.setattr(bench, "_with_backend", lambda e, b: timed.append(copy(e, b)) or timed[-1])
+    out = bench.run_pose_benchmark(with_subgrid(trained[1], False), repeats=2, frames=1)
+    assert [e.index_backend for e in timed] == ["kdtree", "brute"]
+    assert not any(e.subgrid for e in timed)  # the refinement setting is kept
+    assert set(out["stages_ms_p50"]) == {
+        "segmentation", "embed_theta1", "search_theta1", "embed_theta2", "search_theta2", "subgrid"
+    }  # fmt: skip
+    assert out["backends_agree"] and out["repeats"] == 2

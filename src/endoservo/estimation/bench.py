@@ -31,6 +31,7 @@ def _with_backend(est: FourNetworkEstimator, backend: str) -> FourNetworkEstimat
         est.margin,
         est.segmentation,
         backend,
+        subgrid=est.subgrid,
         _features=est.features,
     )
 
@@ -44,11 +45,13 @@ def run_pose_benchmark(
     with torch_threads(1):
         rng = np.random.default_rng(_SEED)
         renderer = EndoscopeRenderer(SceneConfig(), background=background, seed=_SEED)
-        images = [
-            renderer.render(rng.uniform(-5, 50), rng.uniform(-50, 50), frame_index=i).image
-            for i in range(frames)
-        ]
-        renderer.close()
+        try:
+            images = [
+                renderer.render(rng.uniform(-5, 50), rng.uniform(-50, 50), frame_index=i).image
+                for i in range(frames)
+            ]
+        finally:
+            renderer.close()
         results: dict[str, dict[str, list[float]]] = {}
         answers: dict[str, list[tuple[float, float]]] = {}
         for backend in ("kdtree", "brute"):

@@ -75,7 +75,12 @@ from endoservo.embedding import (
     train_siamese,
 )
 from endoservo.errors import EndoservoError, check_int, check_positive
-from endoservo.io import read_format_record, write_bytes_atomic, write_json_atomic
+from endoservo.io import (
+    ensure_output_dir,
+    read_format_record,
+    write_bytes_atomic,
+    write_json_atomic,
+)
 from endoservo.parallel import run_tasks, worker_count
 from endoservo.retrieval import make_index
 from endoservo.vision import SegmentationConfig, segment
@@ -158,6 +163,20 @@ class _GridLine:
         return parabola_vertex_deg(self.angles_deg[i - 1 : i + 2], sq_dist)
 
 
+def uncovered_theta1(theta1_deg: np.ndarray, splits: tuple[tuple[float, float], ...]) -> np.ndarray:
+    """The values of ``theta1_deg`` (deg) that lie in none of the θ1 ``splits``."""
+    inside = np.zeros(np.shape(theta1_deg), dtype=bool)
+    for split in splits:
+        inside |= in_split(theta1_deg, split)
+    return np.asarray(theta1_deg)[~inside]
+
+
+def _angles(values: np.ndarray, most: int = 6) -> str:
+    """``values`` (deg) for a message: at most ``most`` of them, then a count."""
+    shown = ", ".join(f"{v:g}" for v in values[:most])
+    return shown + (f" and {values.size - most} more" if values.size > most else "")
+
+
 def _check_frame(frame: object) -> np.ndarray:
     if not isinstance(frame, np.ndarray):
         raise EndoservoError(
@@ -236,6 +255,7 @@ class FourNetworkEstimator:
         self.segmentation = SegmentationConfig() if segmentation is None else segmentation
         self.index_backend = index
         self.features = _features if _features is not None else self._embed(xr, xr_labels)
+        self._check_coverage()
         self._build_indexes()
         #: Wall time (ms) of each stage of the last estimate.
         self.last_stage_ms: dict[str, float] = {}
@@ -261,6 +281,36 @@ class FourNetworkEstimator:
             out[f"theta2_{k}.features"] = embed_masks(net, xr[rows])
             out[f"theta2_{k}.labels"] = xr_labels[rows].astype(np.float64)
         return out
+
+    def _check_coverage(self) -> None:
+        """Every theta1 that N_theta1 can return has its split's theta2 renders.
+
+        theta2 is searched among the renders of split k at theta1 = theta1_hat, so each
+        theta1 of the theta1 renders must lie in a split, and that split's theta2 set
+        must hold renders at it (and none outside the split). A set that breaks this
+        (splits with a gap, or a saved record whose splits do not match its features)
+        would answer theta2 from another theta1's renders, silently.
+        """
+        splits = self.theta1_splits
+        t1 = np.unique(np.round(self.features["theta1.labels"][:, 0], 6))
+        outside = uncovered_theta1(t1, splits)
+        if outside.size:
+            raise EndoservoError(
+                f"theta1_splits={splits} leave the CAD renders at theta1 = "
+                f"{_angles(outside)} deg outside every split; valid: splits covering "
+                f"every theta1 of the database ({t1[0]:g} to {t1[-1]:g} deg)"
+            )
+        for k, split in enumerate(splits, start=1):
+            have = np.unique(np.round(self.features[f"theta2_{k}.labels"][:, 0], 6))
+            stray = have[~in_split(have, split)]
+            missing = np.setdiff1d(t1[in_split(t1, split)], have)
+            if stray.size or missing.size:
+                raise EndoservoError(
+                    f"the theta2_{k} features do not match theta1 split {split}: renders at "
+                    f"theta1 = {_angles(stray) or 'none'} deg lie outside it and "
+                    f"{_angles(missing) or 'none'} deg inside it have none; the splits and "
+                    "the features come from different estimators"
+                )
 
     def _build_indexes(self) -> None:
         f = self.features
@@ -306,8 +356,9 @@ class FourNetworkEstimator:
         Returns
         -------
         PoseEstimate
-            Angles in deg (grid labels of the nearest CAD renders), confidence in [0, 1]
-            and the time taken in ms.
+            Angles in deg (the nearest CAD renders' grid labels, refined between grid
+            angles when :attr:`subgrid` is on), confidence in [0, 1] and the time taken
+            in ms.
 
         Raises
         ------
@@ -353,10 +404,11 @@ class FourNetworkEstimator:
         t3 = time.perf_counter()
         r2 = per[key].query(f2, 1)
         theta2 = float(r2.nearest_labels[0, 1])
+        t4 = time.perf_counter()
         if self.subgrid:
             theta2 = self._theta2_lines[k][key].refine(f2[0], theta2)
             theta1 = self._theta1_line.refine(f1[0], theta1)
-        t4 = time.perf_counter()
+        t5 = time.perf_counter()
         d = max(float(r1.distances[0, 0]), float(r2.distances[0, 0]))
         conf = float(np.exp(-d / self.margin)) if m.any() else 0.0
         self.last_stage_ms = {
@@ -364,8 +416,9 @@ class FourNetworkEstimator:
             "search_theta1": (t2 - t1) * 1e3,
             f"embed_theta2_{k + 1}": (t3 - t2) * 1e3,
             "search_theta2": (t4 - t3) * 1e3,
+            "subgrid": (t5 - t4) * 1e3,
         }
-        return PoseEstimate(theta1, theta2, conf, (t4 - t0) * 1e3)
+        return PoseEstimate(theta1, theta2, conf, (t5 - t0) * 1e3)
 
     # ------------------------------------------------------------------ files
 
@@ -374,7 +427,7 @@ class FourNetworkEstimator:
 
     def save(self, path_dir: str | Path) -> Path:
         """Write the estimator to ``path_dir`` (see the module docstring); returns it."""
-        directory = Path(path_dir)
+        directory = ensure_output_dir(path_dir, "path_dir")
         # The record is written last and vouches for every file: until then a directory
         # being overwritten holds no record, so an interrupted save is never loaded.
         (directory / _META).unlink(missing_ok=True)
@@ -444,7 +497,7 @@ class FourNetworkEstimator:
             if hashlib.sha256(data).hexdigest() != record["features_sha256"]:
                 raise EndoservoError(f"{feat_path} is corrupted (SHA-256 mismatch)")
             features = st_load(data)
-            return cls(
+            est = cls(
                 nets[0],
                 nets[1:],
                 None,
@@ -456,6 +509,12 @@ class FourNetworkEstimator:
                 subgrid=record.get("subgrid", True),  # absent before sub-grid refinement
                 _features=features,
             )
+            if record["image_size"] != est.image_size:
+                raise EndoservoError(
+                    f"{meta} is corrupted: image_size={record['image_size']!r}, but its nets "
+                    f"take {est.image_size} px masks"
+                )
+            return est
         except EndoservoError:
             raise
         except (KeyError, TypeError, ValueError, SafetensorError) as exc:
@@ -553,6 +612,15 @@ def train_estimator(
             f"{model_config.input_size}; valid: equal sizes"
         )
     check_int("jobs", jobs, 1)
+    make_index(index)  # an unknown backend fails now, not after the four nets are trained
+    splits = check_splits(theta1_splits)
+    t1 = np.unique(np.round(db.xr_labels[np.abs(db.xr_labels[:, 1]) < _EPS, 0], 6))
+    outside = uncovered_theta1(t1, splits)
+    if outside.size:
+        raise EndoservoError(
+            f"theta1_splits={theta1_splits} leave the database's theta1 = {_angles(outside)} "
+            f"deg outside every split; valid: splits covering {t1[0]:g} to {t1[-1]:g} deg"
+        )
     sets = paper_datasets(db, theta1_splits, seed=pair_seed)
     names = ["theta1"] + [f"theta2_{k}" for k in range(1, len(theta1_splits) + 1)]
     tasks = [
