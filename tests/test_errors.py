@@ -7,7 +7,13 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from endoservo.errors import EndoservoError, check_fields, check_finite, check_int
+from endoservo.errors import (
+    EndoservoError,
+    as_float_array,
+    check_fields,
+    check_finite,
+    check_int,
+)
 
 
 @dataclass
@@ -86,3 +92,24 @@ def test_a_profile_whose_fit_is_not_an_object_is_refused_at_load(tmp_path, fit):
     path.write_text(json.dumps({"plant": {}, "fit": fit}))
     with pytest.raises(EndoservoError, match=r"'fit' is a .*; valid: a JSON object"):
         load_profile(path)
+
+
+@pytest.mark.parametrize(
+    "value",
+    ["30", [True, False], [["10", True]], None, [1.0, None], [[1.0, 2.0], [3.0]], 1 + 2j,
+     np.array(["a"]), np.array([True])],
+)  # fmt: skip
+def test_as_float_array_refuses_what_numpy_would_misread(value):
+    """NumPy reads "30" as 30, True as 1 and None as NaN: each is named instead."""
+    with pytest.raises(EndoservoError, match=r"theta_deg=.* is not a number or an array"):
+        as_float_array("theta_deg", value)
+
+
+def test_as_float_array_converts_numbers():
+    assert as_float_array("x", [1, 2.5]).tolist() == [1.0, 2.5]
+    assert as_float_array("x", 3).dtype == np.float64 and float(as_float_array("x", 3)) == 3.0
+    ints = as_float_array("x", np.array([[1, 2]], dtype=np.int32))
+    assert ints.dtype == np.float64 and ints.tolist() == [[1.0, 2.0]]
+    floats = np.array([0.5])
+    assert as_float_array("x", floats) is floats  # no copy on the loop's fast path
+    assert as_float_array("x", np.float32(2.0)) == 2.0

@@ -79,3 +79,9 @@ def test_replace_dir_that_fails_puts_the_old_directory_back(tmp_path):
     assert [p.name for p in dest.iterdir()] == ["results.json"]
     assert (dest / "results.json").read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_atomic_write_takes_the_longest_file_name_the_filesystem_does(tmp_path):
+    dest = tmp_path / ("r" * 250 + ".json")  # 255 characters: the usual limit
+    write_text_atomic(dest, "{}")
+    assert dest.read_text() == "{}" and [p.name for p in tmp_path.iterdir()] == [dest.name]

@@ -48,14 +48,24 @@ def check_finite(name: str, value: float) -> float:
 def as_float_array(name: str, value: Any, expected: str = "numbers") -> np.ndarray:
     """``value`` as a float64 array; a value NumPy cannot convert is named, not raised on.
 
-    ``expected`` says what was wanted, for the message (``"degrees"``).
+    ``expected`` says what was wanted, for the message (``"degrees"``). As in
+    :func:`check_finite`, strings and booleans are refused, although NumPy would read
+    ``"30"`` as 30 and ``True`` as 1.
     """
+    error = EndoservoError(
+        f"{name}={value!r} is not a number or an array of numbers; expected {expected}"
+    )
+    if isinstance(value, np.ndarray):  # the fast path of the 1 kHz loop
+        if value.dtype.kind not in "fiu":
+            raise error
+        return value.astype(np.float64, copy=False)
     try:
+        items = np.asarray(value, dtype=object).ravel()
+        if any(v is None or isinstance(v, NOT_NUMBERS) for v in items):
+            raise error  # NumPy reads None as NaN, "30" as 30 and True as 1
         return np.asarray(value, dtype=np.float64)
-    except (TypeError, ValueError):
-        raise EndoservoError(
-            f"{name}={value!r} is not a number or an array of numbers; expected {expected}"
-        ) from None
+    except (TypeError, ValueError):  # not numbers, or a ragged nesting
+        raise error from None
 
 
 def check_positive(name: str, value: float, *, allow_zero: bool = False) -> float:

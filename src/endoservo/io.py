@@ -49,7 +49,10 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], None]) ->
         raise EndoservoError(f"cannot write {dest}: it is a directory; valid: a file path")
     try:
         dest.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{dest.name}.", suffix=".tmp", dir=dest.parent)
+        # the name is cut so that the temporary one fits wherever the final one does
+        fd, tmp_name = tempfile.mkstemp(
+            prefix=f".{dest.name[:64]}.", suffix=".tmp", dir=dest.parent
+        )
     except FileExistsError:
         raise EndoservoError(
             f"cannot write {dest}: a part of {dest.parent} is a file, not a directory"
@@ -103,8 +106,12 @@ def replace_dir(staging: str | os.PathLike[str], dest: str | os.PathLike[str]) -
     src, target = Path(staging), Path(dest)
     old = None
     if target.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old.", dir=target.parent))
-        os.rename(target, old / target.name)  # a rename within the parent: no copy
+        old = Path(tempfile.mkdtemp(prefix=f".{target.name[:64]}.old.", dir=target.parent))
+        try:
+            os.rename(target, old / target.name)  # a rename within the parent: no copy
+        except BaseException:
+            old.rmdir()
+            raise
     try:
         os.rename(src, target)
     except BaseException:
