@@ -242,3 +242,13 @@ def test_a_nan_master_joint_gets_no_feed_forward_and_its_last_command() -> None:
     # the joint comes back: its velocity is taken from its last finite θ_d (1.0)
     out = c.command(2, np.array([1.0, 3.0]))
     assert out[0] == pytest.approx(1.0, abs=EXACT) and c.correction_deg[0] == 0.0
+
+
+def test_wrong_argument_types_are_named() -> None:
+    sched = make_schedule(1000.0, 30.0, 0.0)
+    with pytest.raises(EndoservoError, match=r"pid='x' is not a PIDConfig"):
+        AdaptiveFeedForwardPID("x", sched)  # type: ignore[arg-type]
+    with pytest.raises(EndoservoError, match=r"schedule='x' is not a MultiRateSchedule"):
+        AdaptiveFeedForwardPID(PIDConfig(), "x")  # type: ignore[arg-type]
+    with pytest.raises(EndoservoError, match=r"schedule='x' is not a MultiRateSchedule"):
+        VisionPID(PIDConfig(), "x")  # type: ignore[arg-type]

@@ -92,3 +92,35 @@ def test_invalid_feedforward_config_is_rejected():
         FeedForwardConfig(identification_bend_deg=-10.0)
     with pytest.raises(EndoservoError, match="velocity_scale_deg_s"):
         FeedForwardConfig(velocity_scale_deg_s=0.0)
+
+
+def test_a_nan_master_joint_keeps_its_command_and_spoils_nothing_after():
+    """A NaN θ_d joint takes its last command and keeps f; the next finite θ_d is inverted
+    as if the NaN tick had not happened (its θ̇_d from the last finite θ_d)."""
+    ff = ModelFeedForward(TRUE, DT_S, FeedForwardConfig(velocity_scale_deg_s=1.0))
+    ref = ModelFeedForward(TRUE, DT_S, FeedForwardConfig(velocity_scale_deg_s=1.0))
+    ff.reset()
+    ref.reset()
+    first = ff.command(0, np.array([10.0, 5.0])).copy()
+    ref.command(0, np.array([10.0, 5.0]))
+    f_before = ff.correction_deg.copy()
+    held = ff.command(1, np.array([np.nan, 6.0]))
+    assert held[0] == first[0] and np.isfinite(ff.correction_deg).all()
+    assert ff.correction_deg[0] == f_before[0]
+    ref.command(1, np.array([10.0, 6.0]))  # the finite joint moved the same way in both
+    after = ff.command(2, np.array([20.0, 7.0]))
+    np.testing.assert_allclose(after, ref.command(2, np.array([20.0, 7.0])))
+
+
+@pytest.mark.parametrize(
+    ("build", "match"),
+    [(lambda: ModelFeedForward("x", DT_S), r"model='x' is not a BacklashModel"),
+     (lambda: ModelFeedForward(TRUE, DT_S, config="x"), r"config='x' is not a FeedForwardConfig"),
+     (lambda: NoCompensation(2, "x"), r"joint_limits='x' is not a JointLimits"),
+     (lambda: FeedForwardConfig(joint_limits="x"), r"joint_limits='x' is not a JointLimits"),
+     (lambda: fit_backlash(sine()[1], sine()[1], DT_S, mask=np.ones(5, bool)),
+      r"mask has shape \(5,\); expected \(6000,\)")],
+)  # fmt: skip
+def test_wrong_types_and_shapes_are_named(build, match):
+    with pytest.raises(EndoservoError, match=match):
+        build()

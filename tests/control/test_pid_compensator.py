@@ -67,6 +67,53 @@ def test_anti_windup_leaves_the_limit_at_the_first_update_after_reversal(mode):
     assert updates_to_leave_limit(mode, 60, 20.0, -2.0) == 1
 
 
+@pytest.mark.parametrize(
+    ("mode", "tracking_s"),
+    [("conditional", None), ("back-calculation", None), ("back-calculation", H_S),
+     ("back-calculation", H_S / 7)],
+)  # fmt: skip
+def test_saturated_integrator_holds_exactly_what_brings_f_onto_the_limit(mode, tracking_s):
+    """Under a constant error E that saturates f, the integrator settles at limit − Kp·E
+    (1 deg here), not at its own clamp (5 deg, a plain clamp) nor beyond. A tracking time
+    shorter than h must not overshoot the limit and flip f's sign."""
+    c = VisionPID(PIDConfig(kp=(0.2,), ki=(1.0,), kd=(0.0,), limit_deg=(5.0,), anti_windup=mode,
+                            tracking_time_s=tracking_s, hold_decay_s=None), SCHED)  # fmt: skip
+    fs = []
+    for n in range(60):
+        assert c.update(n * P, np.array([20.0]), np.array([0.0]), 1.0)
+        fs.append(float(c.correction_deg[0]))
+    assert c.integrator_deg[0] == pytest.approx(5.0 - 0.2 * 20.0, abs=1e-12)
+    assert fs[-40:] == pytest.approx([5.0] * 40, abs=1e-12)
+
+
+def test_a_stale_or_reordered_frame_is_rejected_not_integrated():
+    """An estimate whose frame is no newer than the last accepted one carries nothing new:
+    it is rejected (a zero interval would divide the derivative by zero, a negative one run
+    the integrator backwards)."""
+    c = pid(kd=(0.1, 0.1))
+    d, meas = np.array([10.0, 10.0]), np.array([8.0, 7.0])
+    assert c.update(40, d, meas, 1.0, captured_tick=33)
+    z, f = c.integrator_deg, c.correction_deg.copy()
+    for captured in (33, 0):  # the same frame again, then an older one
+        assert not c.update(45, d, meas, 1.0, captured_tick=captured)
+        np.testing.assert_array_equal(c.integrator_deg, z)
+        np.testing.assert_array_equal(c.correction_deg, f)
+    assert not c.update(33, d, meas, 1.0)  # delivered at its capture tick: the same frame
+    assert (c.accepted, c.rejected) == (1, 3)
+    assert c.update(73, d, meas, 1.0, captured_tick=66)  # the next frame is taken
+
+
+@pytest.mark.parametrize(
+    ("theta_d", "meas", "match"),
+    [([10.0], [8.0, 7.0], r"theta_d_deg has shape \(1,\); expected \(2,\)"),
+     ([10.0, 10.0], [8.0], r"measurement_deg has shape \(1,\); expected \(2,\)"),
+     ([10.0, 10.0], [8.0, 7.0, 6.0], r"measurement_deg has shape \(3,\)")],
+)  # fmt: skip
+def test_wrong_length_inputs_are_named(theta_d, meas, match):
+    with pytest.raises(EndoservoError, match=match):
+        pid().update(0, np.array(theta_d), np.array(meas), 1.0)
+
+
 def test_without_anti_windup_the_integrator_winds_up_by_the_computed_amount():
     kp, ki, lim, n, e_sat, e_rev = 0.2, 1.0, 5.0, 60, 20.0, -2.0
     z = n * ki * H_S * e_sat
@@ -81,8 +128,14 @@ def test_derivative_of_a_ramp_and_its_filter():
     for n in range(3):
         c.update(n * P, zero, np.full(2, -1.0 * n), 1.0)  # e = n
         np.testing.assert_allclose(c.correction_deg, 0.0 if n == 0 else 0.1 / H_S)
-    c.update(3 * P + 3 * P, zero, np.full(2, -4.0), 1.0)  # gap of 2 frames: fresh, D = 0
+    c.update(3 * P + 3 * P, zero, np.full(2, -4.0), 1.0)  # a 4-period gap: fresh, D = 0
     np.testing.assert_allclose(c.correction_deg, 0.0)
+    # the boundary: a gap of exactly two periods keeps the derivative, three restart it
+    for gap, expected in ((2, 0.1 * 1.0 / (2 * H_S)), (3, 0.0)):
+        c = pid(kp=(0.0, 0.0), ki=(0.0, 0.0), kd=(0.1, 0.1), limit_deg=(90.0, 90.0))
+        c.update(0, zero, zero, 1.0)
+        c.update(gap * P, zero, np.full(2, -1.0), 1.0)  # e: 0 -> 1 over gap periods
+        np.testing.assert_allclose(c.correction_deg, expected)
     cutoff = 5.0
     c = pid(kp=(0.0, 0.0), ki=(0.0, 0.0), kd=(0.1, 0.1), limit_deg=(90.0, 90.0),
             derivative_cutoff_hz=cutoff)  # fmt: skip

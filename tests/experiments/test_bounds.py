@@ -1,5 +1,7 @@
 """The preview-inversion oracle: it keeps its limit, does not leak look-aheads, and tracks."""
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
@@ -71,3 +73,43 @@ def test_bad_arguments_are_named(kwargs, match):
 def test_needs_a_plant_that_can_snapshot():
     with pytest.raises(EndoservoError, match=r"not a TendonSheathPlant"):
         preview_inversion(object(), TRAJ)  # type: ignore[arg-type]
+
+
+class _Ideal(TendonSheathPlant):
+    """θ = θ_c at every tick: f = 0 tracks exactly, so the inversion must keep f at 0."""
+
+    n_joints = 2
+    dt_s = 0.001
+
+    def __init__(self) -> None:  # no physics to build
+        self._theta = np.zeros(2)
+
+    def reset(self) -> None:
+        self._theta = np.zeros(2)
+
+    def snapshot(self):
+        return self._theta.copy()
+
+    def restore(self, state) -> None:
+        self._theta = state.copy()
+
+    def step(self, cmd):
+        self._theta = np.array(cmd, float)
+        return SimpleNamespace(theta_deg=self._theta.copy())
+
+    def simulate(self, cmds):
+        cmds = np.array(cmds, float)
+        self._theta = cmds[-1].copy()
+        return SimpleNamespace(theta_deg=cmds)
+
+
+@pytest.mark.parametrize("horizon", [1, 10, 100])
+def test_on_a_plant_that_follows_its_command_the_inversion_adds_nothing(horizon):
+    """The look-ahead's last command is θ_d at the horizon's last tick, and that is the
+    angle it must reach: aiming at the tick after it would lead the joint by one tick."""
+    t = 0.001 * np.arange(1, 301)
+    theta_d = np.column_stack([20 * np.sin(4 * np.pi * t), 20 * np.cos(4 * np.pi * t)])
+    res = preview_inversion(_Ideal(), (t, theta_d), horizon_ticks=horizon, lead_limit_deg=15.0,
+                            gain=1.0, max_iterations=50, tolerance_deg=1e-9)  # fmt: skip
+    np.testing.assert_allclose(res.theta_cmd_deg, theta_d, atol=1e-9)
+    np.testing.assert_allclose(res.theta_deg, theta_d, atol=1e-9)

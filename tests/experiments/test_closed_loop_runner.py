@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 from closed_loop_doubles import BlankCamera, OracleEstimator, RecordingRenderer, SlowEstimator
@@ -16,6 +18,7 @@ from endoservo.experiments.closed_loop import (
 )
 from endoservo.experiments.master import teleop_trajectory
 from endoservo.experiments.sensors import SimulatedCamera
+from endoservo.experiments.trajectories import SineTrajectory
 from endoservo.plant.profiles import load_profile
 from endoservo.plant.tsm import TendonSheathPlant
 
@@ -163,3 +166,27 @@ def test_segmented_run_equals_the_tick_by_tick_loop(plant, compensator):
     np.testing.assert_allclose(res.theta_deg, theta, atol=1e-9)
     np.testing.assert_allclose(res.correction_deg, corr, atol=1e-9)
     assert np.abs(corr).max() > 0.5  # the loop did correct something
+
+
+def test_a_trials_camera_blurs_over_the_period_its_frames_really_come_at(monkeypatch):
+    """Frames come every 33 ticks of 1 ms (0.033 s), not every 1/30 s: the camera's
+    motion-blur velocity must use the schedule's period."""
+    from endoservo.experiments import table2
+
+    class Stop(Exception):
+        pass
+
+    seen = {}
+
+    def camera(renderer, plant, *, frame_period_s):
+        seen["period_s"] = frame_period_s
+        raise Stop
+
+    no_renderer = SimpleNamespace(close=lambda: None)
+    monkeypatch.setattr(table2, "EndoscopeRenderer", lambda *a, **k: no_renderer)
+    monkeypatch.setattr(table2, "SimulatedCamera", camera)
+    config = ClosedLoopConfig(compensator="vision-pid")
+    with pytest.raises(Stop):
+        table2.run_trial(load_profile("paper").plant, 0.0, config, SineTrajectory(periods=2),
+                         estimator=object())  # fmt: skip
+    assert seen["period_s"] == config.vision_schedule().period_s == pytest.approx(0.033)

@@ -70,6 +70,9 @@ def test_keys_override_the_defaults_and_nested_objects_override_in_part():
         ({"feedforward": {"identification_periods": 1}}, r"feedforward: identification_periods"),
         ({"vision_rate_hz": "fast"}, r"vision_rate_hz='fast' is not a number"),
         ({"latency_s": 0.5}, r"latency_s=0.5 is out of range"),
+        # the camera runs for the encoder baselines too: its rate and latency are checked
+        ({"compensator": "encoder-pid-30hz", "latency_s": 0.5}, r"latency_s=0.5 is out of range"),
+        ({"compensator": "encoder-pid-1khz", "latency_s": -3.0}, r"latency_s=-3.0 is out of"),
         ({"observe_vision": "no"}, r"observe_vision='no' is not a bool"),
         # Numbers written as strings or booleans are refused at load, not mid-run.
         ({"frame_drop_probability": "0.5"}, r"frame_drop_probability='0.5' is not a number"),

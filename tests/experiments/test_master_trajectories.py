@@ -103,3 +103,11 @@ def test_bad_master_csv_is_rejected_with_a_clear_error(tmp_path, text, match):
 def test_missing_master_csv(tmp_path):
     with pytest.raises(EndoservoError, match="does not exist"):
         load_master_csv(tmp_path / "nope.csv")
+
+
+@pytest.mark.parametrize("n", [0, 3, -1, 2.0])
+def test_reference_sine_names_a_joint_count_it_has_no_sine_for(n):
+    from endoservo.experiments.trajectories import reference_sine
+
+    with pytest.raises(EndoservoError, match=f"n_joints={n!r}"):
+        reference_sine(n)

@@ -93,7 +93,7 @@ def bench_loop(
     with torch_threads(LOOP_TORCH_THREADS):
         figures = run_loop_benchmark(
             plant,
-            SimulatedCamera(renderer, plant, frame_period_s=1.0 / config.vision_rate_hz),
+            SimulatedCamera(renderer, plant, frame_period_s=config.vision_schedule().period_s),
             est,
             config=config,
             duration_s=duration_s,

@@ -131,6 +131,8 @@ class AdaptiveFeedForwardPID:
         schedule: MultiRateSchedule,
         config: AdaptiveFeedForwardConfig | None = None,
     ) -> None:
+        if not isinstance(pid, PIDConfig):
+            raise EndoservoError(f"pid={pid!r} is not a PIDConfig")
         self.config = config if config is not None else AdaptiveFeedForwardConfig()
         if not isinstance(self.config, AdaptiveFeedForwardConfig):
             raise EndoservoError(f"config={config!r} is not an AdaptiveFeedForwardConfig")

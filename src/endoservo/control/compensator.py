@@ -27,19 +27,21 @@ Anti-windup (:attr:`PIDConfig.anti_windup`):
     *and* the error pushes it further out, the integrator takes only the part of its step
     that brings the output onto the limit (none if it is already there).
 ``"back-calculation"``
-    The integrator takes the step and is then pulled back by ``(h/T_t)·(f_sat − f_raw)``,
-    with the tracking time ``T_t`` = :attr:`PIDConfig.tracking_time_s`; ``T_t = h`` resets
-    it exactly onto the limit.
+    The integrator takes the step and is then pulled back by
+    ``min(h/T_t, 1)·(f_sat − f_raw)``, with the tracking time ``T_t`` =
+    :attr:`PIDConfig.tracking_time_s`; ``T_t ≤ h`` resets it exactly onto the limit (a
+    larger pull would overshoot it and flip the sign of f).
 ``"none"``
     No anti-windup (to show what windup does; not for use).
 
 With either anti-windup mode the integrator state is also clamped to ±limit.
 
 Vision loss: an update whose measurement is missing, not finite, or whose confidence is
-below :attr:`PIDConfig.min_confidence` is rejected. The last good correction is held,
-decayed towards 0 with time constant :attr:`PIDConfig.hold_decay_s` (measured from the
-previous update; ``None`` holds it unchanged), so that a long outage degrades to the open
-loop rather than to a stale correction. NaN or infinity never reaches f or θ_c.
+below :attr:`PIDConfig.min_confidence` is rejected, as is a stale one (its frame captured
+no later than the last accepted estimate's: a repeated or reordered frame). The last good
+correction is held, decayed towards 0 with time constant :attr:`PIDConfig.hold_decay_s`
+(measured from the previous update; ``None`` holds it unchanged), so that a long outage
+degrades to the open loop rather than to a stale correction. NaN or infinity never reaches f or θ_c.
 
 Rate gate (optional, :attr:`PIDConfig.max_joint_speed_deg_s`): a joint cannot move faster
 than its drive allows, so an estimate θ̂_n that differs from the last accepted one θ̂_a by
@@ -425,6 +427,10 @@ class VisionPID:
     def __init__(self, config: PIDConfig, schedule: MultiRateSchedule) -> None:
         if not isinstance(config, PIDConfig):
             raise EndoservoError(f"config={config!r} is not a PIDConfig")
+        if not isinstance(schedule, MultiRateSchedule):
+            raise EndoservoError(
+                f"schedule={schedule!r} is not a MultiRateSchedule; make one with make_schedule"
+            )
         self.config = config
         self.schedule = schedule
         n = config.n_joints
@@ -549,22 +555,34 @@ class VisionPID:
         bool
             Whether the estimate was accepted.
         """
+        n = self._n
+        if np.shape(theta_d_deg) != (n,):
+            raise EndoservoError(
+                f"theta_d_deg has shape {np.shape(theta_d_deg)}; expected ({n},), one per joint"
+            )
         if measurement_deg is None or not confidence >= self._min_conf:
             return self._reject(tick)
-        n = self._n
+        if np.shape(measurement_deg) != (n,):
+            raise EndoservoError(
+                f"measurement_deg has shape {np.shape(measurement_deg)}; expected ({n},), "
+                "one per joint (or None for a lost frame)"
+            )
         theta = [float(measurement_deg[j]) for j in range(n)]
         e = [float(theta_d_deg[j]) - theta[j] for j in range(n)]
         if not all(math.isfinite(x) for x in e):
             return self._reject(tick)
         sample = tick if captured_tick is None else captured_tick
+        last = self._last_good_sample
+        if last is not None and sample <= last:  # stale: no newer than the last accepted
+            return self._reject(tick)
         if self._gate_speed > 0.0 and not self._plausible(sample, theta):
             return self._reject(tick)
-        last = self._last_good_sample
         gap = 0.0 if last is None else (sample - last) * self._dt_s
         fresh = last is None or gap > self._fresh_gap_s
         h = self._period_s if fresh else min(gap, self._period_s)
         a = 0.0 if self._tau_d is None or fresh else self._tau_d / (self._tau_d + gap)
-        mode, tt = self._mode, self._tracking_s or h
+        mode = self._mode
+        pull = 1.0 if self._tracking_s is None else min(h / self._tracking_s, 1.0)
         zs, des = self._zs[:], self._des[:]
         fs = [0.0] * n
         for j in range(n):
@@ -580,7 +598,7 @@ class VisionPID:
                     zc = min(z, -lim - pd)
                 zc = min(max(zc, -lim), lim)
             elif mode == "back-calculation":
-                zc += (h / tt) * (min(max(raw, -lim), lim) - raw)
+                zc += pull * (min(max(raw, -lim), lim) - raw)
                 zc = min(max(zc, -lim), lim)
             zs[j], des[j] = zc, de
             fs[j] = min(max(pd + zc, -lim), lim)

@@ -46,6 +46,14 @@ FloatArray = NDArray[np.float64]
 MIN_BRANCH_SAMPLES = 20
 
 
+def check_joint_limits(joint_limits: object) -> None:
+    """Refuse a ``joint_limits`` that is neither a :class:`JointLimits` nor ``None``."""
+    if joint_limits is not None and not isinstance(joint_limits, JointLimits):
+        raise EndoservoError(
+            f"joint_limits={joint_limits!r} is not a JointLimits; valid: JointLimits or None"
+        )
+
+
 class _OpenLoop:
     """What the compensators that use no measurement share: joint limits, f, update().
 
@@ -54,6 +62,7 @@ class _OpenLoop:
     """
 
     def __init__(self, n_joints: int, joint_limits: JointLimits | None) -> None:
+        check_joint_limits(joint_limits)
         lim = joint_limits or JointLimits.hard(n_joints)
         if lim.n_joints != n_joints:
             raise EndoservoError(
@@ -204,6 +213,10 @@ def fit_backlash(
     dt = check_positive("dt_s", dt_s)
     thr = check_positive("moving_threshold_deg_s", moving_threshold_deg_s)
     m = np.ones(cmd.shape[0], bool) if mask is None else np.asarray(mask, bool)
+    if m.shape != (cmd.shape[0],):
+        raise EndoservoError(
+            f"mask has shape {m.shape}; expected ({cmd.shape[0]},), one per sample"
+        )
     gains, eps, offs = [], [], []
     for j in range(cmd.shape[1]):
         vc = np.gradient(cmd[:, j], dt)
@@ -259,6 +272,7 @@ class FeedForwardConfig:
         check_int("identification_periods", self.identification_periods, 2, 100)
         check_positive("velocity_scale_deg_s", self.velocity_scale_deg_s)
         check_positive("moving_threshold_deg_s", self.moving_threshold_deg_s)
+        check_joint_limits(self.joint_limits)
 
 
 class ModelFeedForward(_OpenLoop):
@@ -277,6 +291,10 @@ class ModelFeedForward(_OpenLoop):
     def __init__(
         self, model: BacklashModel, dt_s: float, config: FeedForwardConfig | None = None
     ) -> None:
+        if not isinstance(model, BacklashModel):
+            raise EndoservoError(f"model={model!r} is not a BacklashModel")
+        if config is not None and not isinstance(config, FeedForwardConfig):
+            raise EndoservoError(f"config={config!r} is not a FeedForwardConfig")
         self.model = model
         self.config = config or FeedForwardConfig()
         self._dt_s = check_positive("dt_s", dt_s)
@@ -331,18 +349,29 @@ class ModelFeedForward(_OpenLoop):
     def command(
         self, tick: int, theta_d_deg: FloatArray, out: FloatArray | None = None
     ) -> FloatArray:
-        """The inverse model's command θ_c (J,), deg, clamped to the joint limits."""
+        """The inverse model's command θ_c (J,), deg, clamped to the joint limits.
+
+        A non-finite θ_d joint takes its last command (as :func:`clamp_command` gives it)
+        and keeps its f and its previous θ_d, so that the next finite θ_d is inverted as
+        if that tick had not happened.
+        """
         if out is None:
             out = np.empty(self.n_joints)
+        d = np.asarray(theta_d_deg, dtype=np.float64)
+        finite = np.isfinite(d)
         v = self._tmp
-        np.subtract(theta_d_deg, self._prev, out=v)
+        np.subtract(d, self._prev, out=v)
         v *= self._inv_vs_dt
         np.tanh(v, out=v)
         v *= self._eps
-        np.subtract(theta_d_deg, self._c, out=out)
+        np.subtract(d, self._c, out=out)
         out *= self._inv_g
         out += v
         clamp_command(out, self._lo, self._hi, self._last)
-        np.subtract(out, theta_d_deg, out=self._f)
-        self._prev[:] = theta_d_deg
+        if finite.all():
+            np.subtract(out, d, out=self._f)
+            self._prev[:] = d
+        else:
+            self._f[finite] = out[finite] - d[finite]
+            self._prev[finite] = d[finite]
         return out

@@ -133,7 +133,7 @@ def preview_inversion(
     n_ticks, n_j = theta_d.shape
     lead = np.inf if lead_limit_deg is None else float(lead_limit_deg)
     # The desired path over every horizon, holding the last sample past the end.
-    ahead = np.vstack([theta_d, np.repeat(theta_d[-1:], horizon, axis=0)])
+    ahead = np.vstack([theta_d, np.repeat(theta_d[-1:], horizon - 1, axis=0)])
 
     plant.reset()
     theta = np.empty((n_ticks, n_j))
@@ -141,7 +141,7 @@ def preview_inversion(
     f = np.zeros(n_j)
     for k in range(n_ticks):
         path = ahead[k : k + horizon]  # θ_d at the ticks the look-ahead commands
-        target = ahead[k + horizon]
+        target = path[-1]  # θ_d at the last of them, whose step gives the reached angle
         state = plant.snapshot()
         for _ in range(iterations):
             cmd = np.clip(path + f, -HARD_LIMIT_DEG, HARD_LIMIT_DEG)

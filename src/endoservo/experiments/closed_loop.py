@@ -162,6 +162,7 @@ class ClosedLoopConfig:
                 f"observe_vision={self.observe_vision!r} is not a bool; valid: true or false"
             )
         self.schedule()  # validates the rates and the latency
+        self.vision_schedule()  # the camera's, which every trial runs (encoder ones too)
         check_range("frame_drop_probability", self.frame_drop_probability, 0.0, 1.0)
         check_int("seed", self.seed, 0)
         check_int("progress_every_ticks", self.progress_every_ticks, 1)
@@ -352,8 +353,9 @@ class ClosedLoopResult:
     theta_d_deg, theta_c_deg, theta_deg
         Desired, commanded and true joint angles (T, J), deg.
     correction_deg
-        The correction f applied at each tick (T, J), deg (θ_c − θ_d before the joint
-        clamp for model-ff).
+        The correction f applied at each tick (T, J), deg: the compensator's own f for
+        the feedback ones (the PIDs, and f + ε̂·σ for ``vision-pid-ff``), before the joint
+        clamp; θ_c − θ_d after the joint clamp for ``none`` and ``model-ff``.
     motor_deg
         Motor positions (T, J, 2), deg.
     theta_hat_deg
@@ -662,13 +664,15 @@ def evaluated_latency_ms(result: ClosedLoopResult, evaluated_mask: NDArray[np.bo
 def closed_loop_metrics(
     result: ClosedLoopResult, evaluated_mask: NDArray[np.bool_]
 ) -> list[dict[str, Any]]:
-    """One row per joint: the Table II metrics and more, over the evaluated ticks.
+    """One row per joint: the Table II metrics and more.
 
-    Keys: ``compensator``, ``joint`` (1-based), ``hysteresis_size_deg`` (max e − min e),
-    ``rmse_deg``, ``loop_width_deg``, ``estimation_rmse_deg`` (RMS of θ̂ − θ at the
-    evaluated camera instants; None without vision), ``latency_ms_p50`` / ``latency_ms_p99``
-    (estimate wall time; None without vision), ``max_abs_correction_deg``, ``frames``,
-    ``frames_lost``, ``updates_rejected``.
+    Over the evaluated ticks: ``hysteresis_size_deg`` (max e − min e), ``rmse_deg``,
+    ``loop_width_deg``, ``estimation_rmse_deg`` (RMS of θ̂ − θ at the evaluated camera
+    instants; None without vision), ``latency_ms_p50`` / ``latency_ms_p99`` (estimate wall
+    time of the evaluated frames; None without vision). Over the whole trial, the
+    discarded lead-in included: ``max_abs_correction_deg`` (the safety figure: |f| must
+    stay within its limit at every tick), ``frames``, ``frames_lost`` and
+    ``updates_rejected``. Also ``compensator`` and ``joint`` (1-based).
     """
     m = check_evaluated_mask(evaluated_mask, result.t_s)
     ticks = result.capture_ticks

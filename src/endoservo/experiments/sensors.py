@@ -102,7 +102,11 @@ class VisionSensor:
         self.n_joints = n_joints
 
     def measure(self, frame_index: int, reading: PlantReading) -> Measurement:
-        """Capture a frame and estimate the pose; a lost or non-finite estimate gives None."""
+        """Capture a frame and estimate the pose; a lost frame gives None.
+
+        A non-finite estimate is passed on as it is: the compensator rejects it (counted
+        in ``updates_rejected``, not in the lost frames) and holds its last correction.
+        """
         clock = time.perf_counter
         t0 = clock()
         image = self.camera.capture(frame_index)

@@ -62,7 +62,8 @@ PAPER_TABLE2: dict[tuple[float, str, int], tuple[float, float]] = {
 
 FloatArray = NDArray[np.float64]
 
-#: Frame indices of trial k start at k times this (fresh camera noise per trial).
+#: Frame indices of trial k start at 2·(k + 1) times this: fresh camera noise per trial,
+#: clear of the database's frames (from 0).
 TRIAL_FRAME_STRIDE = 100_000
 
 
@@ -102,7 +103,8 @@ def run_trial(
         camera = SimulatedCamera(
             _OffsetRenderer(renderer, 2 * TRIAL_FRAME_STRIDE * (trial + 1)),
             plant,
-            frame_period_s=1.0 / config.vision_rate_hz,
+            # the frames come every period_ticks (33 ticks, not 1/30 s): blur from that
+            frame_period_s=config.vision_schedule().period_s,
         )
     try:
         return run_closed_loop(

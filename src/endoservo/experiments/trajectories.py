@@ -101,7 +101,7 @@ class SineTrajectory:
 
 def reference_sine(n_joints: int = 2, periods: int = 7) -> SineTrajectory:
     """The paper's reference sine for 2 joints, or a ±θ2-range sine for a 1-DOF plant."""
-    if n_joints == 2:
+    if check_int("n_joints", n_joints, 1, 2) == 2:
         return SineTrajectory(periods=periods)
     return SineTrajectory(amplitude_deg=(50.0,), offset_deg=(0.0,), phase_deg=(0.0,),
                           periods=periods)  # fmt: skip
