@@ -86,3 +86,13 @@ def test_torch_threads_sets_the_count_for_the_block_and_restores_it() -> None:
     assert torch.get_num_threads() == before
     with parallel.torch_threads(0):  # 0 leaves torch's setting alone
         assert torch.get_num_threads() == before
+
+
+@pytest.mark.parametrize(("kwargs", "match"), [
+    ({"jobs": "2"}, r"jobs='2' is not an integer"),
+    ({"jobs": 0}, r"jobs=0 is out of range"),
+    ({"worker_threads": -1}, r"worker_threads=-1 is out of range"),
+])  # fmt: skip
+def test_run_tasks_names_a_bad_job_count(kwargs, match):
+    with pytest.raises(EndoservoError, match=match):
+        run_tasks(lambda context, emit=None: None, [()], **kwargs)

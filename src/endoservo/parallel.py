@@ -25,7 +25,7 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import ExitStack, contextmanager
 from typing import Any
 
-from endoservo.errors import EndoservoError
+from endoservo.errors import EndoservoError, check_int
 
 #: Environment variable that fixes the number of worker processes.
 JOBS_ENV = "ENDOSERVO_JOBS"
@@ -197,6 +197,8 @@ def run_tasks(
         The first error of a task, after the tasks already running have finished (the
         ones not started are cancelled).
     """
+    check_int("jobs", jobs, 1)
+    check_int("worker_threads", worker_threads, 0)
     done_cb = on_done or (lambda i, result: None)
     if jobs <= 1 or len(tasks) <= 1:
         for i, task in enumerate(tasks):
