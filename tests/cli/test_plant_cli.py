@@ -45,14 +45,14 @@ def test_sweep_json_rows(tmp_path):
 SAMPLE_TICKS = 25  # the bench logs every 25 ms; the plant steps every 1 ms
 
 
-def stepped_measurement(bend: float, desired: np.ndarray) -> np.ndarray:
+def stepped_measurement(bend: float, desired: np.ndarray, plant=None) -> np.ndarray:
     """What the bench would log: the plant stepped tick by tick from rest.
 
     Built without the code under test (``resample_command``, ``simulate_recording``,
     ``plant.simulate``): the command between two logged samples is their linear blend,
     written out by hand, and each logged output is the joint after the tick of its time.
     """
-    cfg = dataclasses.replace(load_profile("recorded").plant, n_joints=1)
+    cfg = dataclasses.replace(plant or load_profile("recorded").plant, n_joints=1)
     assert cfg.dt_s * SAMPLE_TICKS == pytest.approx(0.025)
     plant = TendonSheathPlant(cfg, bend)
     measured = [0.0]  # at rest at the first sample
@@ -64,8 +64,8 @@ def stepped_measurement(bend: float, desired: np.ndarray) -> np.ndarray:
     return np.array(measured)
 
 
-def bench_csv(tmp_path, bend: float, name: str) -> str:
-    t = 0.025 * np.arange(1, 121)
+def bench_csv(tmp_path, bend: float, name: str, samples: int = 120) -> str:
+    t = 0.025 * np.arange(1, samples + 1)
     desired = 45.0 * np.sin(2 * np.pi * 0.4 * t)
     measured = stepped_measurement(bend, desired)
     lines = ["t_s,desired_deg,desired_vel_deg_s,measured_deg"]
@@ -141,6 +141,28 @@ def test_fit_from_a_wrong_start_saves_the_profile_it_fitted(tmp_path):
     mu = load_profile(prof).plant.tendon.friction_coefficient
     mu_true = truth.plant.tendon.friction_coefficient
     assert abs(mu - mu_true) < 0.5 * abs(tendon.friction_coefficient - mu_true)
+    # The rows' hysteresis sizes, computed by hand on a recording of three periods: the
+    # model's from the base profile's own response, the measured one from the recording,
+    # both without the first 2.5 s period.
+    out = tmp_path / "pred.json"
+    longer = bench_csv(tmp_path, 180.0, "long.csv", samples=300)
+    invoke("plant", "predict", longer, "--bend-deg", "180", "--profile", str(base_path),
+           "--json", str(out))  # fmt: skip
+    (row,) = json.loads(out.read_text())
+    t = 0.025 * np.arange(1, 301)
+    desired = 45.0 * np.sin(2 * np.pi * 0.4 * t)
+    later = t - t[0] > 2.5
+
+    def size(actual):
+        e = (desired - actual)[later]
+        return e.max() - e.min()
+
+    base_response = stepped_measurement(180.0, desired, load_profile(base_path).plant)
+    assert row["hysteresis_size_deg"] == pytest.approx(size(base_response), abs=1e-4)
+    assert row["measured_hysteresis_size_deg"] == pytest.approx(
+        size(stepped_measurement(180.0, desired)), abs=1e-4
+    )
+    assert abs(row["hysteresis_size_deg"] - row["measured_hysteresis_size_deg"]) > 1.0
 
 
 def test_loop_writes_one_plot_per_bend(tmp_path):

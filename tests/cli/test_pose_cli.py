@@ -180,14 +180,14 @@ def test_estimate_reads_an_rgba_png_as_its_colour(cache, tmp_path):
 
 def test_missing_or_corrupt_model_dir(cache, tmp_path):
     img = frame_file(tmp_path)
-    with pytest.raises(EndoservoError):
+    with pytest.raises(EndoservoError, match=r"none does not exist"):
         runner.invoke(
             app, ["estimate", "--model", str(tmp_path / "none"), str(img)], catch_exceptions=False
         )
     bad = tmp_path / "corrupt"
     bad.mkdir()
     (bad / "estimator.json").write_text("{broken")
-    with pytest.raises(EndoservoError):
+    with pytest.raises(EndoservoError, match=r"estimator\.json is corrupted: .*not valid JSON"):
         runner.invoke(app, ["estimate", "--model", str(bad), str(img)], catch_exceptions=False)
 
 

@@ -47,6 +47,41 @@ def test_shapes_and_labels(built: tuple[Path, dbmod.Database]) -> None:
     assert (db.xb.reshape(m, -1).any(axis=1)).mean() > 0.5
 
 
+def _centroid_col(mask: np.ndarray) -> float:
+    return float(np.nonzero(mask)[1].mean())
+
+
+def test_rows_are_the_renders_of_their_labels(built: tuple[Path, dbmod.Database]) -> None:
+    """Each X^r row is the CAD render of its own label, and both X^r and X^b move right
+    with +θ2 (the README's image convention), so a mirrored or shifted grid fails."""
+    from endoservo.scene import CadRenderer
+
+    _, db = built
+    cad = CadRenderer(CFG.scene)
+    try:
+        for i in (0, 17, 40, db.xr.shape[0] - 1):
+            want = cad.render(*db.xr_labels[i], size=(32, 32))
+            np.testing.assert_array_equal(db.xr[i], want, err_msg=str(db.xr_labels[i]))
+    finally:
+        cad.close()
+    for masks, labels in ((db.xr, db.xr_labels), (db.xb, db.xb_grid_labels)):
+        rows = [int(np.flatnonzero((labels[:, 0] == 25.0) & (labels[:, 1] == t2))[0])
+                for t2 in (-40.0, 0.0, 40.0)]  # fmt: skip
+        cols = [_centroid_col(masks[r]) for r in rows]
+        assert cols[0] < cols[1] - 0.5 and cols[1] < cols[2] - 0.5, cols  # 32 px masks
+
+
+def test_each_background_has_its_own_rows(tmp_path: Path) -> None:
+    cfg = DatabaseConfig(step_deg=25.0, backgrounds=("colon", "larynx"), image_size=32)
+    db = build_database(cfg, tmp_path, progress=False)
+    m = cfg.theta1_grid.size * cfg.theta2_grid.size
+    assert db.xb.shape[0] == 2 * m
+    np.testing.assert_array_equal(db.xb_background, [0] * m + [1] * m)
+    np.testing.assert_array_equal(db.xb_grid_labels[:m], db.xb_grid_labels[m:])
+    # the larynx's pale folds segment with the instrument: its masks differ from colon's
+    assert (db.xb[:m] != db.xb[m:]).any(axis=(1, 2)).mean() > 0.5
+
+
 def test_cache_reuse_does_not_render(
     built: tuple[Path, dbmod.Database], monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -126,6 +161,12 @@ def test_paper_datasets_ranges_and_balance(built: tuple[Path, dbmod.Database]) -
     for k, (lo, hi) in enumerate(((-5, 10), (11, 30), (31, 50)), start=1):
         d = sets[f"theta2_{k}"]
         assert d.labels.mean() == 0.5
+        # every X^b row of the split, both ends included, and no other: a true and a false
+        # pair each
+        grid_t1 = db.xb_grid_labels[:, 0]
+        rows = np.flatnonzero((grid_t1 >= lo) & (grid_t1 <= hi))
+        assert set(d.xb_index.tolist()) == set(rows.tolist())
+        assert d.labels.size == 2 * rows.size
         assert d.x1_labels[:, 0].min() >= lo and d.x1_labels[:, 0].max() <= hi
         np.testing.assert_array_equal(d.x1_labels[:, 0], d.x2_labels[:, 0])
         same = d.x1_labels[:, 1] == d.x2_labels[:, 1]

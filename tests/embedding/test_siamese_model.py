@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -164,8 +165,12 @@ def test_masks_to_tensor() -> None:
     assert float(t.sum()) == 1.0 and float(t[0, 0, 1, 2]) == 1.0
 
 
-def test_embed_masks_matches_the_branch_and_is_batch_invariant() -> None:
-    net = SiameseNet(SMALL)
+@pytest.mark.parametrize("regularised", [False, True])
+def test_embed_masks_matches_the_branch_and_is_batch_invariant(regularised: bool) -> None:
+    # With dropout and batch norm, train mode would drop units and use the batch's
+    # statistics: embedding must switch to eval mode for the features to be those of eval.
+    cfg = dataclasses.replace(SMALL, dropout=0.5, batch_norm=True) if regularised else SMALL
+    net = SiameseNet(cfg)
     net.train()
     masks = _masks(10, 32, 4)
     feats = embed_masks(net, masks, batch_size=3)

@@ -13,6 +13,7 @@ from pair_synth import make_pairs, roc_auc
 from endoservo.embedding import (
     EpochInfo,
     SiameseConfig,
+    SiameseNet,
     TrainConfig,
     embed_masks,
     train_siamese,
@@ -63,6 +64,38 @@ def test_training_lowers_the_loss_and_separates_pairs(train_pairs) -> None:
     d = np.linalg.norm(embed_masks(result.model, t1) - embed_masks(result.model, t2), axis=1)
     assert roc_auc(d, ty) > MIN_AUC
     assert not result.model.training
+
+
+def test_one_batch_epoch_reports_eq_13_plus_eq_15_at_the_initial_weights(small_pairs) -> None:
+    """One epoch of one batch: its reported losses are those of the initial net (the loss
+    is taken before the step), by hand: Eq. 13 with the configured margin, plus Eq. 15,
+    α·ΣW² over the conv and linear weights."""
+    x1, x2, y = small_pairs
+    cfg = TrainConfig(lr=3e-3, batch_size=len(y), epochs=1, l2_alpha=2e-3, margin=2.5, seed=4,
+                      num_threads=1)  # fmt: skip
+    result = train_siamese(x1, x2, y, MODEL, cfg, progress=False)
+    torch.manual_seed(cfg.seed)
+    init = SiameseNet(MODEL)  # the initial weights training starts from
+    with torch.no_grad():
+        f1, f2 = init(torch.from_numpy(x1[:, None]).float(), torch.from_numpy(x2[:, None]).float())
+        d = torch.linalg.norm(f1 - f2, dim=1).double().numpy()
+        w2 = sum(float((p.double() ** 2).sum()) for p in init.parameters() if p.ndim >= 2)
+    yy = y.astype(np.float64)
+    eq13 = np.mean(yy * d**2 + (1 - yy) * np.maximum(cfg.margin - d, 0.0) ** 2) / 2
+    assert result.contrastive_losses[0] == pytest.approx(eq13, rel=1e-5)
+    assert result.losses[0] - result.contrastive_losses[0] == pytest.approx(
+        cfg.l2_alpha * w2, rel=1e-5
+    )
+    assert cfg.l2_alpha * w2 > 0.01  # the penalty is not negligible here
+
+
+def test_shuffling_changes_the_batches(small_pairs) -> None:
+    base = {**SHORT.to_dict(), "epochs": 1}
+    on = train_siamese(*small_pairs, MODEL, TrainConfig(**base), progress=False)
+    off = train_siamese(*small_pairs, MODEL, TrainConfig(**{**base, "shuffle": False}),
+                        progress=False)  # fmt: skip
+    assert len(small_pairs[2]) > SHORT.batch_size  # several batches, so the order matters
+    assert not torch.equal(on.model.branch.layers[0].weight, off.model.branch.layers[0].weight)
 
 
 def test_learning_rate_decays_per_epoch(small_pairs) -> None:

@@ -278,6 +278,15 @@ def test_step_equals_simulate():
     readings = [p.step(c) for c in cmd]
     np.testing.assert_array_equal(np.array([r.theta_deg for r in readings]), whole.theta_deg)
     np.testing.assert_array_equal(np.array([r.motor_deg for r in readings]), whole.motor_deg)
+    encoder = np.array([r.encoder_deg for r in readings])
+    np.testing.assert_array_equal(encoder, whole.encoder_deg)
+    counts = encoder / cfg.encoder.resolution_deg  # the 400-count encoder, not θ itself
+    np.testing.assert_allclose(counts, np.round(counts), atol=1e-9)
+    assert np.abs(encoder - whole.theta_deg).max() <= cfg.encoder.resolution_deg / 2 + 1e-12
+    assert np.abs(encoder - whole.theta_deg).max() > 0.1
+    # the velocity is the backward difference of θ over one step, in deg/s
+    vel = np.array([r.theta_vel_deg_s for r in readings])
+    np.testing.assert_allclose(vel[1:], np.diff(whole.theta_deg, axis=0) / cfg.dt_s, atol=1e-9)
     # The same solver path step by step (fallback steps included, if any).
     assert p.solver_stats == ref.solver_stats
 
@@ -296,3 +305,73 @@ def test_discrete_capstan_is_zero_not_negative_when_one_node_holds_the_tension()
     want = ((1.0 - 0.5 * c) / (1.0 + 0.5 * c)) ** 7
     assert physics.discrete_capstan_transmission(1.0, 4.0 * math.pi, 7) == pytest.approx(want)
     assert 0.0 < want < 1e-6
+
+
+def _motor_run(motor: MotorConfig, theta_cmd_deg: np.ndarray):
+    """Motor positions (T, 2) and their targets (T, 2) for joint commands (T,)."""
+    cfg = dataclasses.replace(one_joint(), motor=motor)
+    run = TendonSheathPlant(cfg, 0.0).simulate(theta_cmd_deg[:, None])
+    qa, qb = motors_from_joint_deg(theta_cmd_deg, cfg.kinematics)
+    return run.motor_deg[:, 0, :], np.column_stack([qa, qb]), cfg
+
+
+def test_motor_position_loop_is_first_order_with_its_time_constant():
+    tau = 0.004
+    q, q_cmd, cfg = _motor_run(MotorConfig(counts_per_rev=0, time_constant_s=tau,
+                                           max_speed_deg_s=1e6), np.full(40, 10.0))  # fmt: skip
+    q0 = motors_from_joint_deg(0.0, cfg.kinematics)
+    start = np.array([float(q0[0]), float(q0[1])])
+    n = np.arange(1, 41)[:, None]
+    want = q_cmd + (start - q_cmd) * np.exp(-n * cfg.dt_s / tau)  # 1 − e^(−t/τ) from rest
+    np.testing.assert_allclose(q, want, rtol=0, atol=1e-9)
+    assert np.abs(q_cmd - start).min() > 1.0  # the step moves both motors
+
+
+def test_motor_rate_limit_caps_the_slope():
+    vmax = 270.0
+    q, q_cmd, cfg = _motor_run(MotorConfig(counts_per_rev=0, time_constant_s=0.0,
+                                           max_speed_deg_s=vmax), np.full(400, 30.0))  # fmt: skip
+    step = np.abs(np.diff(q, axis=0))
+    assert step.max() <= vmax * cfg.dt_s + 1e-9
+    moving = np.abs(q_cmd[1:] - q[:-1]) > vmax * cfg.dt_s + 1e-9  # still short of the target
+    assert moving[:, 0].sum() > 10  # the cap binds for a while
+    np.testing.assert_allclose(step[moving], vmax * cfg.dt_s, rtol=1e-12)
+    np.testing.assert_allclose(q[-1], q_cmd[-1], atol=1e-9)  # and then the motor arrives
+
+
+def test_motor_holds_whole_counts():
+    motor = MotorConfig(counts_per_rev=4096, time_constant_s=0.0, max_speed_deg_s=1e6)
+    theta = np.linspace(0.0, 3.0, 300)
+    q, q_cmd, _ = _motor_run(motor, theta)
+    counts = q / motor.resolution_deg
+    np.testing.assert_allclose(counts, np.round(counts), atol=1e-9)
+    np.testing.assert_allclose(q, np.round(q_cmd / motor.resolution_deg) * motor.resolution_deg,
+                               atol=1e-9)  # fmt: skip
+    assert np.abs(q - q_cmd).max() > 0.3 * motor.resolution_deg  # not just the command
+
+
+@pytest.mark.parametrize("damping", [0.05, 0.2])
+def test_joint_damping_relaxes_a_step_by_implicit_euler(damping):
+    """Without friction the joint is a spring K and a damper c solved implicitly (c/dt), so
+    after a small step its distance to equilibrium shrinks by r = (c/dt)/(K + c/dt) per
+    step: geometric, with (1/r − 1)·c = K·dt the same for every c."""
+    cfg = one_joint(
+        friction_coefficient=0.0,
+        tendon_ea_n=6000.0,
+        backbone_stiffness_nmm_per_rad=4.0,
+        joint_damping_nmms_per_rad=damping,
+    )
+    cmd = np.r_[np.zeros(5), np.full(3000, 1.0)][:, None]
+    theta = TendonSheathPlant(cfg, 90.0).simulate(cmd).theta_deg[:, 0]
+    rest = theta[-1]
+    assert abs(theta[-2] - rest) < 1e-12  # settled
+    e = rest - theta[4:30]  # from the last tick before the step
+    r = e[1:] / e[:-1]
+    np.testing.assert_allclose(r, r[0], rtol=1e-3)
+    undamped = one_joint(friction_coefficient=0.0, tendon_ea_n=6000.0,
+                         backbone_stiffness_nmm_per_rad=4.0)  # fmt: skip
+    theta0 = TendonSheathPlant(undamped, 90.0).simulate(cmd).theta_deg[:, 0]
+    # c = 0: there in one step, but for the geometry linearised about the previous angle
+    assert theta0[5] == pytest.approx(rest, abs=1e-4) and e[1] > 0.3 * rest
+    # K·dt from the same spring, whatever the damping (0.0385 N·mm/rad·s here)
+    assert (1.0 / r[0] - 1.0) * damping == pytest.approx(0.03850, rel=2e-3)

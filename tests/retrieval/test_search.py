@@ -81,6 +81,24 @@ def test_matches_a_naive_loop(name: str) -> None:
 
 
 @pytest.mark.parametrize("name", BACKENDS)
+def test_near_ties_far_from_the_origin_match_a_naive_loop(name: str) -> None:
+    """Six rows on a small star around a point far from the origin, queried at its centre:
+    the squared distances differ in their last bits, where float32 rounding of the large
+    norms (the |q|² − 2q·x + |x|² expansion) would rank them wrongly without the candidate
+    margin."""
+    rng = np.random.default_rng(1)
+    star = np.array([[1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+    wrong = 0
+    for _ in range(600):
+        centre = rng.normal(size=3) * 10 ** rng.uniform(0, 4)
+        features = (centre + star * rng.choice([1e-3, 1e-2, 0.1, 1.0])).astype(np.float32)
+        q = centre.astype(np.float32)[None, :]
+        got = make_index(name).build(features, np.zeros((6, 2))).query(q, 2).indices
+        wrong += not np.array_equal(got, _naive(features, q, 2)[0])
+    assert wrong == 0
+
+
+@pytest.mark.parametrize("name", BACKENDS)
 def test_ties_are_ordered_by_index(name: str) -> None:
     # Distances from the origin: 1, 1, 1, 1, 2, 1 (row 5 duplicates row 0).
     features = np.array([[1, 0], [0, 1], [-1, 0], [0, -1], [2, 0], [1, 0]], np.float32)

@@ -185,6 +185,22 @@ def test_frame_gains_drift_smoothly_and_deterministically() -> None:
     np.testing.assert_array_equal(frame_gains(off, ph, 11, np.random.default_rng(0)), 1.0)
 
 
+def test_white_balance_drift_moves_colour_not_brightness() -> None:
+    """With the exposure fixed, the gains are the white balance alone: their mean is 1 in
+    every frame, and each channel drifts by about ±white_balance_drift over a period."""
+    wb = 0.04
+    cfg = CorruptionConfig(exposure_drift=0.0, exposure_jitter=0.0, white_balance_drift=wb)
+    frames = int(2 * cfg.drift_period_s * cfg.frame_rate_hz)  # two drift periods
+    g = np.array([frame_gains(cfg, drift_phases(5), i, np.random.default_rng(0))
+                  for i in range(frames)])  # fmt: skip
+    np.testing.assert_allclose(g.mean(axis=1), 1.0, rtol=0, atol=1e-12)
+    spread = np.ptp(g, axis=0)
+    assert (spread > wb).all() and (spread < 2.6 * wb).all(), spread
+    assert not np.allclose(g[:, 0], g[:, 1])  # the channels drift apart
+    still = dataclasses.replace(cfg, white_balance_drift=0.0)
+    np.testing.assert_array_equal(frame_gains(still, drift_phases(5), 9, None), 1.0)
+
+
 # ---------------------------------------------------------------- backgrounds
 
 

@@ -98,6 +98,35 @@ def test_projected_jaw_tips_lie_on_the_rendered_mask(cad: CadRenderer, tol) -> N
             assert grown[round(v), round(u)], (t1, t2, u, v)
 
 
+def test_projected_jaw_tips_are_registered_with_the_distorted_render(cad: CadRenderer) -> None:
+    """Each jaw tip site is the centre of its jaw's end face, so it lies inside the
+    silhouette by about half the jaw's width (0.9 mm, projected at the site's depth).
+    Requiring half of that catches a projection that disagrees with the render's lens
+    (an undistorted one lands 1-5 px from the edge or outside, away from the centre)."""
+    from endoservo.scene.render import project_points
+
+    cfg = SceneConfig()
+    half_width_mm = 0.36 * cfg.instrument.diameter_mm / 2
+    sites = ["jaw_l_tip", "jaw_r_tip"]
+    for t1, t2 in [(0.0, 0.0), (40.0, -35.0), (-5.0, 50.0), (45.0, 45.0), (-5.0, -50.0)]:
+        mask = cad.render(t1, t2, size=(640, 480)).astype(np.uint8)
+        depth_px = cv2.distanceTransform(mask, cv2.DIST_L2, 5)  # distance to the background
+        uv = cad.project(t1, t2, sites=sites)
+        cad._model.set_pose(t1, t2)
+        rot, trans = cad._model.camera_extrinsics()
+        z_mm = 1e3 * (cad._model.site_positions(sites) @ np.asarray(rot).T + trans)[:, 2]
+        for (u, v), z in zip(uv, z_mm, strict=True):
+            needed = 0.5 * half_width_mm * cfg.camera.fx_px / z
+            assert depth_px[round(v), round(u)] >= needed, (t1, t2, u, v, needed)
+    # the check can fail: the same sites projected without the lens distortion
+    plain = cfg.camera.without_distortion()
+    cad._model.set_pose(45.0, 45.0)
+    rot, trans = cad._model.camera_extrinsics()
+    u, v = project_points(plain, cad._model.site_positions(["jaw_r_tip"]), rot, trans, None)[0]
+    mask = cad.render(45.0, 45.0, size=(640, 480)).astype(np.uint8)
+    assert cv2.distanceTransform(mask, cv2.DIST_L2, 5)[round(v), round(u)] < 2.0
+
+
 def _assert_distal_in_view(renderer, margin: float) -> None:
     for t1 in np.linspace(*PAPER_THETA1_RANGE_DEG, 5):
         for t2 in np.linspace(*PAPER_THETA2_RANGE_DEG, 5):
@@ -273,6 +302,25 @@ def test_motion_blur_follows_the_joint_velocity(clean_endoscope: EndoscopeRender
     far = cv2.dilate(still.mask.astype(np.uint8), np.ones((31, 31), np.uint8)) == 0
     assert diff[far].max() == 0  # ...but only around the instrument
     np.testing.assert_array_equal(still.image, clean_endoscope.render(20.0, 0.0).image)
+
+
+def test_jpeg_is_the_last_stage_and_its_error_falls_with_quality() -> None:
+    from endoservo.scene.corruption import jpeg_roundtrip
+
+    clean = SceneConfig.clean()
+    plain = EndoscopeRenderer(clean, seed=0)
+    lossy = EndoscopeRenderer(
+        replace(clean, corruption=replace(clean.corruption, jpeg_quality=50)), seed=0
+    )
+    try:
+        raw = plain.render(20.0, 10.0).image
+        coded = lossy.render(20.0, 10.0).image
+    finally:
+        plain.close()
+        lossy.close()
+    np.testing.assert_array_equal(coded, jpeg_roundtrip(raw, 50))
+    errors = [np.abs(jpeg_roundtrip(raw, q).astype(int) - raw).mean() for q in (20, 50, 95)]
+    assert errors[0] > errors[1] > errors[2] > 0.0, errors
 
 
 def test_rendering_works_when_mujoco_was_imported_first() -> None:

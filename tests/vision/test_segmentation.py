@@ -107,6 +107,47 @@ def test_ringed_shaft_is_one_region() -> None:
     assert iou(segment(frame), gt) > RINGED_IOU
 
 
+def test_holes_inside_the_instrument_are_filled_only_when_asked() -> None:
+    shaft = _rect_mask(160, 480, 240, 400)
+    spot = _rect_mask(280, 330, 295, 345)  # a pink patch enclosed by the metal
+    frame = _paint(_flat(PINK), shaft, GREY)
+    frame[spot] = PINK
+    filled = segment(frame)
+    assert filled[spot].all() and iou(filled, shaft) > GRID_RECT_IOU
+    holed = segment(frame, SegmentationConfig(fill_holes=False))
+    assert holed[spot].mean() < 0.05 and iou(holed, shaft & ~spot) > GRID_RECT_IOU
+
+
+def test_small_parts_are_dropped_by_the_minimum_region_fraction() -> None:
+    shaft = _rect_mask(200, 480, 100, 220)
+    blob = _rect_mask(430, 480, 450, 495)  # 0.73 % of the frame, also from the bottom
+    frame = _paint(_flat(PINK), shaft | blob, GREY)
+    kept = segment(frame, SegmentationConfig(min_region_fraction=0.005))
+    assert kept[blob].mean() > 0.9 and kept[shaft].mean() > 0.99
+    dropped = segment(frame, SegmentationConfig(min_region_fraction=0.01))
+    assert not dropped[blob].any() and dropped[shaft].mean() > 0.99
+
+
+def test_skeleton_markers_rescue_rendered_frames_the_cores_miss() -> None:
+    """On rendered colon frames some poses give no core at all (the mask would be empty);
+    the ridge of the distance map still seeds them."""
+    from endoservo.scene import EndoscopeRenderer, SceneConfig
+
+    rng = np.random.default_rng(0)
+    renderer = EndoscopeRenderer(SceneConfig(), background="colon", seed=1)
+    with_ridge, without = [], []
+    try:
+        for i in range(15):
+            frame = renderer.render(rng.uniform(-5, 50), rng.uniform(-50, 50), frame_index=i)
+            with_ridge.append(iou(segment(frame.image), frame.mask))
+            off = SegmentationConfig(skeleton_markers=False)
+            without.append(iou(segment(frame.image, off), frame.mask))
+    finally:
+        renderer.close()
+    assert min(with_ridge) > 0.9, with_ridge
+    assert min(without) < 0.5, without
+
+
 def test_tinted_frame_still_segments() -> None:
     # white-balance drift: the metal is no longer neutral grey
     gt = instrument_mask(H, W, bend=0.3, thickness=0.15)
