@@ -27,7 +27,7 @@ kept in ``paper``; with the pulled tendon passing e^(−μΦ) ≈ 8 % of its ten
 feedback on the error can undo.
 
     .venv/bin/python scripts/bounds_at_270.py            # about 1 min
-    .venv/bin/python scripts/bounds_at_270.py --oracle   # about 6 min in all on 2 cores
+    .venv/bin/python scripts/bounds_at_270.py --oracle   # 6-12 min in all on 2 cores
 """
 
 from __future__ import annotations
