@@ -7,7 +7,7 @@ master at 90° and 270°, and θ2's correction limit at 270° over two seeds. Ev
 
 Usage (from the repository root, after ``make run`` has built the model)::
 
-    .venv/bin/python scripts/readme_experiments.py            # about 10 min on 2 cores
+    .venv/bin/python scripts/readme_experiments.py            # about 8 min on 2 cores
 
 It prints one row per trial (hysteresis size θ1 / θ2 and RMSE, deg) and writes the JSON
 rows to ``runs/readme_experiments/rows.json``.

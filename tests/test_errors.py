@@ -113,3 +113,18 @@ def test_as_float_array_converts_numbers():
     floats = np.array([0.5])
     assert as_float_array("x", floats) is floats  # no copy on the loop's fast path
     assert as_float_array("x", np.float32(2.0)) == 2.0
+    mixed = np.array([1.0, 2], dtype=object)  # numbers in an object array (a pandas column)
+    assert as_float_array("x", mixed).tolist() == [1.0, 2.0]
+
+
+class _NoRepr(np.ndarray):
+    def __repr__(self) -> str:
+        raise AssertionError("the message was built for a valid array")
+
+
+def test_as_float_array_builds_no_message_for_a_valid_array():
+    """The plant converts its command twice per 1 kHz tick: formatting the array's repr
+    on every call (for a message that is never raised) made a tick 3.5x slower."""
+    value = np.array([1.0, 2.0]).view(_NoRepr)
+    assert as_float_array("theta_cmd_deg", value).tolist() == [1.0, 2.0]
+    assert as_float_array("theta_cmd_deg", [1.0, 2.0]).tolist() == [1.0, 2.0]

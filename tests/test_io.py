@@ -85,3 +85,21 @@ def test_atomic_write_takes_the_longest_file_name_the_filesystem_does(tmp_path):
     dest = tmp_path / ("r" * 250 + ".json")  # 255 characters: the usual limit
     write_text_atomic(dest, "{}")
     assert dest.read_text() == "{}" and [p.name for p in tmp_path.iterdir()] == [dest.name]
+
+
+def test_replace_dir_that_cannot_move_the_old_one_aside_leaves_nothing(tmp_path, monkeypatch):
+    import endoservo.io as iomod
+
+    dest = tmp_path / "run"
+    dest.mkdir()
+    (dest / "results.json").write_text("old")
+    new = staging_dir(tmp_path, ".run.")
+
+    def refuse(src, dst):
+        raise PermissionError("busy")
+
+    monkeypatch.setattr(iomod.os, "rename", refuse)
+    with pytest.raises(PermissionError):
+        replace_dir(new, dest)
+    assert (dest / "results.json").read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [new.name, "run"]  # no .run.old.*

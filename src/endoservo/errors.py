@@ -52,20 +52,23 @@ def as_float_array(name: str, value: Any, expected: str = "numbers") -> np.ndarr
     :func:`check_finite`, strings and booleans are refused, although NumPy would read
     ``"30"`` as 30 and ``True`` as 1.
     """
-    error = EndoservoError(
-        f"{name}={value!r} is not a number or an array of numbers; expected {expected}"
-    )
-    if isinstance(value, np.ndarray):  # the fast path of the 1 kHz loop
-        if value.dtype.kind not in "fiu":
-            raise error
-        return value.astype(np.float64, copy=False)
+    if isinstance(value, np.ndarray) and value.dtype.kind in "fiu":
+        return value.astype(np.float64, copy=False)  # the fast path of the 1 kHz loop
+
+    def error() -> EndoservoError:  # built only when raised: the repr of a big array is slow
+        return EndoservoError(
+            f"{name}={value!r} is not a number or an array of numbers; expected {expected}"
+        )
+
+    if isinstance(value, np.ndarray) and value.dtype.kind != "O":
+        raise error()  # strings, booleans, complex, datetimes...
     try:
         items = np.asarray(value, dtype=object).ravel()
         if any(v is None or isinstance(v, NOT_NUMBERS) for v in items):
-            raise error  # NumPy reads None as NaN, "30" as 30 and True as 1
+            raise error()  # NumPy reads None as NaN, "30" as 30 and True as 1
         return np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):  # not numbers, or a ragged nesting
-        raise error from None
+        raise error() from None
 
 
 def check_positive(name: str, value: float, *, allow_zero: bool = False) -> float:

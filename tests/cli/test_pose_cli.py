@@ -222,13 +222,17 @@ def test_run_quick_writes_the_documented_results_and_reuses_them(cache, tmp_path
     # the saved config is a loop config: feeding it back gives the loop that ran
     assert load_loop_config(out / "config.json") == ClosedLoopConfig()
     assert (out / "report.md").is_file() and (out / "fig8.png").is_file()
-    # an earlier run in --out, with a file this run does not write: the run replaces it all
+    # an earlier run in --out (of a version whose config had no "source"), with a time
+    # series this run does not write: the run replaces it all, through a symbolic link
     earlier = tmp_path / "again"
     earlier.mkdir()
-    (earlier / "config.json").write_text(json.dumps({"source": "x", "preset": {}, "loop": {}}))
+    (earlier / "config.json").write_text(json.dumps({"version": "0", "preset": {}, "loop": {}}))
     (earlier / "timeseries_none_270.csv").write_text("stale")
-    again = invoke("run", "--preset", "quick", "--out", str(earlier))
+    link = tmp_path / "latest"
+    link.symlink_to(earlier, target_is_directory=True)
+    again = invoke("run", "--preset", "quick", "--out", str(link))
     assert "identical run found in the cache" in again
+    assert link.is_symlink() and link.resolve() == earlier.resolve()  # the link is kept
     assert sorted(p.name for p in earlier.iterdir()) == sorted(p.name for p in out.iterdir())
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging left
     runs = sorted(p.name for p in (cache / "runs").iterdir())
@@ -239,7 +243,7 @@ def test_run_quick_writes_the_documented_results_and_reuses_them(cache, tmp_path
     assert f"wall time {reused['wall_time_s'] / 60:.1f} min (cached results)." in report
 
 
-@pytest.mark.parametrize("where", ["foreign", "cwd", "cache"])
+@pytest.mark.parametrize("where", ["foreign", "run_and_notes", "run_and_folder", "cwd", "cache"])
 def test_run_refuses_an_out_it_would_destroy(tmp_path, monkeypatch, where):
     """A run replaces its --out: a directory of other files, the current directory or one
     holding the cache is refused before any work, and left as it was."""
@@ -255,12 +259,20 @@ def test_run_refuses_an_out_it_would_destroy(tmp_path, monkeypatch, where):
         (home / "notes.txt").unlink()
         monkeypatch.setenv("ENDOSERVO_CACHE", str(home / "cache"))
         out, match = str(home), "is \\(or contains\\) the cache"
-    else:
-        out, match = str(home), "holds files that are not an endoservo run"
+    elif where == "foreign":
+        out, match = str(home), r"holds files a run does not write \(notes\.txt\)"
+    else:  # an earlier run, with the user's own notes or analysis added: kept, refused
+        (home / "config.json").write_text(json.dumps({"version": "0", "preset": {}, "loop": {}}))
+        if where == "run_and_folder":
+            (home / "notes.txt").unlink()
+            (home / "analysis").mkdir()
+        out, match = str(home), r"holds files a run does not write \((notes\.txt|analysis)\)"
     with pytest.raises(EndoservoError, match=match):
         runner.invoke(app, ["run", "--preset", "quick", "--out", out], catch_exceptions=False)
     # left as it was, and refused before the database or the model (no cache made)
-    assert sorted(p.name for p in home.iterdir()) == (["notes.txt"] if where == "foreign" else [])
+    kept = {"foreign": ["notes.txt"], "run_and_notes": ["config.json", "notes.txt"],
+            "run_and_folder": ["analysis", "config.json"]}.get(where, [])  # fmt: skip
+    assert sorted(p.name for p in home.iterdir()) == kept
     assert not (tmp_path / "cache").exists()
 
 
@@ -486,3 +498,23 @@ def test_other_commands_refuse_bad_input_before_any_work(tmp_path, args, match):
             args += ["--model", str(tmp_path / "no-model")]
     with pytest.raises(EndoservoError, match=match):
         runner.invoke(app, args, catch_exceptions=False)
+
+
+def test_run_refuses_an_out_it_could_not_rename(tmp_path, monkeypatch):
+    """A mount point, or a directory whose parent is read-only, cannot be swapped for the
+    new run: refused before the work, not after it."""
+    import endoservo.cli.run as runmod
+
+    monkeypatch.setenv("ENDOSERVO_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "runs" / "mine"
+    monkeypatch.setattr(runmod.os.path, "ismount", lambda p: str(p) == str(out))
+    with pytest.raises(EndoservoError, match=r"is a mount point"):
+        runmod.check_run_out(out)
+    monkeypatch.setattr(runmod.os.path, "ismount", lambda p: False)
+
+    def read_only(parent, prefix):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(runmod, "staging_dir", read_only)
+    with pytest.raises(EndoservoError, match=r"its parent .*runs is not writable"):
+        runmod.check_run_out(out)

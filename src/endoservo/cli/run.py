@@ -14,6 +14,7 @@ reuses the whole cached run directory.
 
 from __future__ import annotations
 
+import fnmatch
 import hashlib
 import json
 import os
@@ -80,47 +81,78 @@ def _write_csv(path: Path, columns: dict[str, np.ndarray], every: int = 10) -> N
     write_text_atomic(path, "\n".join(lines) + "\n")
 
 
+#: What a run writes into its directory: a directory holding anything else is not one.
+RUN_FILES = ("config.json", "results.json", "report.md", "fig*.png", "strip_*.png",
+             "timeseries_*.csv")  # fmt: skip
+
+
 def check_run_out(out: Path) -> Path:
-    """Check that ``--out`` may be replaced by a run, and create it if it is new.
+    """Check that ``--out`` may be replaced by a run; create it if it is new.
 
     A run replaces the whole directory, so that no file of an earlier run (a bend or a
     background that this one does not have) is left beside the new results. Only a new
-    or empty directory, or one that holds an earlier run (its ``config.json`` names the
-    source and preset), may be replaced; anything else is refused before any work.
+    or empty directory, or an earlier run's (a run ``config.json``, and nothing but the
+    files a run writes, :data:`RUN_FILES`), may be replaced; anything else is refused
+    before any work, so that no file of the user's is ever deleted.
+
+    Returns
+    -------
+    Path
+        ``out`` resolved (a symbolic link's target): the directory that is replaced.
 
     Raises
     ------
     EndoservoError
-        If ``out`` is a file, is not writable, is or contains the current directory or
-        the cache, or holds files that are not an endoservo run.
+        If ``out`` is a file, is not writable, is a mount point or its parent is not
+        writable (it could not be renamed), is or contains the current directory or the
+        cache, or holds anything that is not a run's.
     """
     from endoservo.experiments.presets import cache_root
 
     ensure_output_dir(out)
+    target = out.resolve()
     for kept, what in ((Path.cwd(), "the current directory"), (cache_root(), "the cache")):
-        if kept.resolve().is_relative_to(out.resolve()):
+        if kept.resolve().is_relative_to(target):
             raise EndoservoError(
                 f"--out={str(out)!r} is (or contains) {what}, and a run replaces its --out; "
                 "valid: a directory of its own, such as runs/default"
             )
-    if not any(out.iterdir()):
-        return out
+    if os.path.ismount(target):
+        raise EndoservoError(
+            f"--out={str(out)!r} is a mount point, which a run cannot replace; valid: a "
+            "directory inside it, such as its runs/default"
+        )
+    try:  # the new run is renamed in beside the old one
+        shutil.rmtree(staging_dir(target.parent, f".{target.name[:64]}."))
+    except OSError as exc:
+        raise EndoservoError(
+            f"--out={str(out)!r}: its parent {target.parent} is not writable "
+            f"({exc.strerror or exc}), and a run replaces --out there; valid: a directory "
+            "in a writable one"
+        ) from None
+    entries = sorted(p.name for p in target.iterdir())
+    if not entries:
+        return target
     try:
-        previous = json.loads((out / "config.json").read_text(encoding="utf-8"))
+        previous = json.loads((target / "config.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
         previous = None
-    if not (isinstance(previous, dict) and {"source", "preset", "loop"} <= set(previous)):
+    is_run = isinstance(previous, dict) and {"version", "preset", "loop"} <= set(previous)
+    foreign = [e for e in entries if not any(fnmatch.fnmatchcase(e, f) for f in RUN_FILES)]
+    if not is_run or foreign or any((target / e).is_dir() for e in entries):
+        named = ", ".join(foreign[:5]) + (" ..." if len(foreign) > 5 else "")
         raise EndoservoError(
-            f"--out={str(out)!r} holds files that are not an endoservo run (no run "
-            "config.json), and a run replaces the whole directory; valid: a new or empty "
-            "directory, or an earlier run's"
+            f"--out={str(out)!r} holds "
+            + (f"files a run does not write ({named})" if foreign else "no run config.json")
+            + ", and a run replaces the whole directory; valid: a new or empty directory, "
+            "or an earlier run's"
         )
-    return out
+    return target
 
 
-def _stage_out(out: Path, source: Path) -> Path:
-    """A copy of the run directory ``source`` beside ``out``, for :func:`replace_dir`."""
-    stage = staging_dir(out.resolve().parent, f".{out.resolve().name}.")
+def _stage_out(target: Path, source: Path) -> Path:
+    """A copy of the run directory ``source`` beside ``target``, for :func:`replace_dir`."""
+    stage = staging_dir(target.parent, f".{target.name[:64]}.")
     try:
         shutil.copytree(source, stage, dirs_exist_ok=True)
     except BaseException:
@@ -170,7 +202,7 @@ def run(
 
     check_choice("preset", preset, PRESETS)
     jobs_from_env()  # a bad $ENDOSERVO_JOBS fails now, not after the model is loaded
-    check_run_out(out)
+    target = check_run_out(out)  # a link's target: the directory that is replaced
     start = time.perf_counter()
     pose_preset = get_preset(preset)
     prof = load_profile(profile)
@@ -189,13 +221,17 @@ def run(
     key = hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()
     cached = cache_root() / "runs" / key[:16]
     if (cached / "results.json").is_file():
-        stage = _stage_out(out, cached)
-        results = json.loads((stage / "results.json").read_text())
-        results["cached"] = True
-        results["wall_time_s"] = time.perf_counter() - start
-        write_json_atomic(stage / "results.json", results)
-        write_report(results, stage)  # says "cached", with this call's wall time
-        replace_dir(stage, out)
+        stage = _stage_out(target, cached)
+        try:
+            results = json.loads((stage / "results.json").read_text())
+            results["cached"] = True
+            results["wall_time_s"] = time.perf_counter() - start
+            write_json_atomic(stage / "results.json", results)
+            write_report(results, stage)  # says "cached", with this call's wall time
+            replace_dir(stage, target)
+        except BaseException:
+            shutil.rmtree(stage, ignore_errors=True)
+            raise
         console.print(f"identical run found in the cache ({cached}); copied to {out}")
         _print_summary(results)
         return
@@ -262,11 +298,16 @@ def run(
         write_json_atomic(work / "config.json", config)
         write_json_atomic(work / "results.json", results)
         write_report(results, work)
-        stage = _stage_out(out, work)
-        replace_dir(stage, out)
-        _publish(work, cached)
+        stage = _stage_out(target, work)
     except BaseException:
         shutil.rmtree(work, ignore_errors=True)
+        raise
+    try:
+        _publish(work, cached)  # first: the run is kept even if --out cannot be replaced
+        replace_dir(stage, target)
+    except BaseException:
+        shutil.rmtree(stage, ignore_errors=True)
+        shutil.rmtree(work, ignore_errors=True)  # gone already once published
         raise
     _print_summary(results)
     console.print(

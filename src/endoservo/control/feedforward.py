@@ -351,9 +351,9 @@ class ModelFeedForward(_OpenLoop):
     ) -> FloatArray:
         """The inverse model's command θ_c (J,), deg, clamped to the joint limits.
 
-        A non-finite θ_d joint takes its last command (as :func:`clamp_command` gives it)
-        and keeps its f and its previous θ_d, so that the next finite θ_d is inverted as
-        if that tick had not happened.
+        A non-finite θ_d joint takes what :func:`clamp_command` gives it (its last command
+        for NaN, its joint limit for ±inf) and keeps its f and its previous θ_d, so that
+        the next finite θ_d is inverted as if that tick had not happened.
         """
         if out is None:
             out = np.empty(self.n_joints)
