@@ -138,8 +138,12 @@ def check_run_out(out: Path) -> Path:
     except (OSError, ValueError):
         previous = None
     is_run = isinstance(previous, dict) and {"version", "preset", "loop"} <= set(previous)
-    foreign = [e for e in entries if not any(fnmatch.fnmatchcase(e, f) for f in RUN_FILES)]
-    if not is_run or foreign or any((target / e).is_dir() for e in entries):
+    foreign = [
+        e
+        for e in entries
+        if (target / e).is_dir() or not any(fnmatch.fnmatchcase(e, f) for f in RUN_FILES)
+    ]
+    if not is_run or foreign:
         named = ", ".join(foreign[:5]) + (" ..." if len(foreign) > 5 else "")
         raise EndoservoError(
             f"--out={str(out)!r} holds "

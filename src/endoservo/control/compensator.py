@@ -41,7 +41,8 @@ below :attr:`PIDConfig.min_confidence` is rejected, as is a stale one (its frame
 no later than the last accepted estimate's: a repeated or reordered frame). The last good
 correction is held, decayed towards 0 with time constant :attr:`PIDConfig.hold_decay_s`
 (measured from the previous update; ``None`` holds it unchanged), so that a long outage
-degrades to the open loop rather than to a stale correction. NaN or infinity never reaches f or θ_c.
+degrades to the open loop rather than to a stale correction. NaN or infinity never
+reaches f or θ_c.
 
 Rate gate (optional, :attr:`PIDConfig.max_joint_speed_deg_s`): a joint cannot move faster
 than its drive allows, so an estimate θ̂_n that differs from the last accepted one θ̂_a by
