@@ -71,7 +71,7 @@ def render(
         int, typer.Option("--seed", help="Seed of the mismatch and noise (endoscope).")
     ] = 0,
     size: Annotated[
-        str | None, typer.Option("--size", help="WxH of the CAD silhouette [default: 100x100].")
+        str | None, typer.Option("--size", help="WxH of the CAD silhouette (default 100x100).")
     ] = None,
     mask_out: Annotated[
         Path | None,
