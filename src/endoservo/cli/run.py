@@ -81,9 +81,10 @@ def _write_csv(path: Path, columns: dict[str, np.ndarray], every: int = 10) -> N
     write_text_atomic(path, "\n".join(lines) + "\n")
 
 
-#: What a run writes into its directory: a directory holding anything else is not one.
+#: What a run writes into its directory (the last two: what early versions wrote too): a
+#: directory holding anything else is not one.
 RUN_FILES = ("config.json", "results.json", "report.md", "fig*.png", "strip_*.png",
-             "timeseries_*.csv")  # fmt: skip
+             "timeseries_*.csv", "loop_bend_*.png", "sample_*.png")  # fmt: skip
 
 
 def check_run_out(out: Path) -> Path:
