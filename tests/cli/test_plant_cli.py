@@ -243,3 +243,19 @@ def test_time_series_csv_keeps_every_tick_of_a_long_trial(tmp_path):
     data = np.genfromtxt(path, delimiter=",", names=True)
     np.testing.assert_allclose(data["t_s"], t, rtol=0, atol=1e-9)
     np.testing.assert_array_equal(data["theta1_deg"], 12.346)
+
+
+@pytest.mark.parametrize(("seconds", "offset_deg"), [(3.0, 0.0), (12.5, 10.0)])
+def test_the_first_period_is_found_exactly_even_in_a_short_recording(seconds, offset_deg):
+    """The evaluated window starts one period of the desired sine after the first sample.
+    Over 1.2 periods the FFT's coarse bins put the period at 3.0 s instead of 2.5 s (and
+    the window then held nothing, so every sample was used); the crossings give it."""
+    from endoservo.cli.plant import _evaluated_mask, desired_period_s
+    from endoservo.plant.recordings import Recording
+
+    t = 0.025 * np.arange(1, int(seconds / 0.025) + 1)
+    desired = offset_deg + 45.0 * np.sin(2 * np.pi * 0.4 * (t - t[0]) + 0.3)
+    rec = Recording(name="r.csv", t_s=t, desired_deg=desired, measured_deg=desired)
+    assert desired_period_s(rec) == pytest.approx(2.5, abs=1e-3)
+    np.testing.assert_array_equal(_evaluated_mask(rec), t - t[0] > desired_period_s(rec))
+    assert _evaluated_mask(rec).sum() < len(t)

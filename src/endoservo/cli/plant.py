@@ -39,16 +39,42 @@ BendsOpt = Annotated[
 ]
 
 
-def _evaluated_mask(rec: Recording):
-    """Recording samples after the first period of its desired signal (as for the sweep)."""
+def desired_period_s(rec: Recording) -> float:
+    """The period of a recording's desired signal (s); 0 when it has none.
+
+    From the crossings of the signal's mid-range, interpolated between samples: the
+    median interval between upward crossings, or with only one of those, twice the
+    median interval between any two (a sine's half period). Exact for a sine even over
+    little more than one period, where the FFT's peak lies between coarse bins (on the
+    bench recordings, 2 periods of 2π s, it read 6.38-6.45 s). With fewer than two
+    crossings, the FFT's peak.
+    """
     import numpy as np
 
-    d = rec.desired_deg - rec.desired_deg.mean()
-    spectrum = np.abs(np.fft.rfft(d))
-    freqs = np.fft.rfftfreq(len(d), d=float(np.median(np.diff(rec.t_s))))
+    t, desired = rec.t_s, rec.desired_deg
+    d = desired - 0.5 * (desired.max() + desired.min())
+    up = (d[:-1] < 0.0) & (d[1:] >= 0.0)
+    down = (d[:-1] >= 0.0) & (d[1:] < 0.0)
+    crossings = {}
+    for name, where in (("up", up), ("any", up | down)):
+        i = np.flatnonzero(where)
+        crossings[name] = t[i] + (t[i + 1] - t[i]) * (-d[i] / (d[i + 1] - d[i]))
+    if crossings["up"].size >= 2:
+        return float(np.median(np.diff(crossings["up"])))
+    if crossings["any"].size >= 2:
+        return 2.0 * float(np.median(np.diff(crossings["any"])))
+    spectrum = np.abs(np.fft.rfft(desired - desired.mean()))
+    freqs = np.fft.rfftfreq(len(d), d=float(np.median(np.diff(t))))
     f = freqs[1:][np.argmax(spectrum[1:])] if len(freqs) > 1 else 0.0
-    period = 1.0 / f if f > 0 else 0.0
-    mask = rec.t_s - rec.t_s[0] > period
+    return 1.0 / f if f > 0 else 0.0
+
+
+def _evaluated_mask(rec: Recording):
+    """Recording samples after the first period of its desired signal (as for the sweep);
+    every sample when no two would remain."""
+    import numpy as np
+
+    mask = rec.t_s - rec.t_s[0] > desired_period_s(rec)
     return mask if mask.sum() >= 2 else np.ones_like(mask)
 
 
