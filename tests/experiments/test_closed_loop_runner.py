@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from types import SimpleNamespace
 
 import numpy as np
@@ -190,3 +191,57 @@ def test_a_trials_camera_blurs_over_the_period_its_frames_really_come_at(monkeyp
         table2.run_trial(load_profile("paper").plant, 0.0, config, SineTrajectory(periods=2),
                          estimator=object())  # fmt: skip
     assert seen["period_s"] == config.vision_schedule().period_s == pytest.approx(0.033)
+
+
+def test_trial_frame_blocks_never_meet_the_evaluation_or_the_database():
+    """Frame indices seed the camera noise: every trial's block, the Fig. 7 evaluation's
+    and the database's must be disjoint, or two of them film with the same noise."""
+    from endoservo.dataset.database import grid_values
+    from endoservo.experiments.pose_eval import CAMERA_RATE_HZ
+    from endoservo.experiments.presets import PRESETS
+    from endoservo.experiments.sensors import (
+        EVAL_FRAME_OFFSET,
+        TRIAL_FRAME_STRIDE,
+        trial_frame_offset,
+    )
+
+    block = 2 * TRIAL_FRAME_STRIDE
+    for p in PRESETS.values():  # the evaluation and the database each fit in one block
+        assert p.eval_duration_s * CAMERA_RATE_HZ < block
+        db = p.database
+        grid = len(grid_values(*db.theta1_range_deg, db.step_deg)) * len(
+            grid_values(*db.theta2_range_deg, db.step_deg)
+        )
+        assert grid < block
+    starts = [trial_frame_offset(k) for k in range(1000)]
+    assert starts[:4] == [200_000, 400_000, 600_000, 800_000]  # the default preset's trials
+    assert all(b - a >= block for a, b in itertools.pairwise(starts))
+    for s in starts:
+        assert s >= block  # the database's frames are [0, block)
+        assert s + block <= EVAL_FRAME_OFFSET or s >= EVAL_FRAME_OFFSET + block
+    with pytest.raises(EndoservoError, match="trial"):
+        trial_frame_offset(-1)
+
+
+def test_a_trial_films_from_its_own_frame_offset(monkeypatch):
+    from endoservo.experiments import table2
+    from endoservo.experiments.sensors import trial_frame_offset
+
+    class Stop(Exception):
+        pass
+
+    seen = []
+
+    def camera(renderer, plant, *, frame_period_s):
+        renderer.render(0.0, 0.0, 0.0, 0.0, 3)
+        raise Stop
+
+    fake = SimpleNamespace(close=lambda: None, render=lambda *a: seen.append(a[-1]))
+    monkeypatch.setattr(table2, "EndoscopeRenderer", lambda *a, **k: fake)
+    monkeypatch.setattr(table2, "SimulatedCamera", camera)
+    config = ClosedLoopConfig(compensator="vision-pid")
+    for trial in (0, 4):
+        with pytest.raises(Stop):
+            table2.run_trial(load_profile("paper").plant, 0.0, config, SineTrajectory(periods=2),
+                             estimator=object(), trial=trial)  # fmt: skip
+    assert seen == [trial_frame_offset(0) + 3, trial_frame_offset(4) + 3] == [200_003, 1_200_003]

@@ -33,6 +33,7 @@ from endoservo.dataset import Database
 from endoservo.errors import EndoservoError
 from endoservo.estimation import FourNetworkEstimator
 from endoservo.experiments.master import teleop_trajectory
+from endoservo.experiments.sensors import EVAL_FRAME_OFFSET
 from endoservo.experiments.trajectories import THETA1_RANGE_DEG, THETA2_RANGE_DEG, SineTrajectory
 from endoservo.scene import EndoscopeRenderer, SceneConfig
 from endoservo.scene.backgrounds import BUILTIN_BACKGROUNDS, load_background
@@ -42,8 +43,6 @@ FloatArray = NDArray[np.float64]
 
 #: Camera rate of the evaluation (Hz), as the paper's endoscope.
 CAMERA_RATE_HZ = 30.0
-#: First frame index of evaluation frames: their per-frame noise differs from the database's.
-EVAL_FRAME_OFFSET = 1_000_000
 #: How often (frames) a parallel evaluation reports its progress.
 PROGRESS_EVERY_FRAMES = 10
 

@@ -19,13 +19,39 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
-from endoservo.errors import EndoservoError, check_range
+from endoservo.errors import EndoservoError, check_int, check_range
 from endoservo.plant.tsm import PlantReading
 
 FloatArray = NDArray[np.float64]
 
 #: Joint speed passed to a renderer for motion blur is clipped to this (deg/s).
 MAX_BLUR_SPEED_DEG_S = 1000.0
+
+# Frame indices seed each endoscope frame's noise and exposure jitter, so frames that must
+# see independent noise get disjoint index ranges: the database's renders from 0, each
+# Table II trial a block of its own (see trial_frame_offset), the Fig. 7 evaluation from
+# EVAL_FRAME_OFFSET.
+
+#: First frame index of evaluation frames: their per-frame noise differs from the database's.
+EVAL_FRAME_OFFSET = 1_000_000
+#: Frame indices of trial k start at 2·(k + 1) times this (with the evaluation's block
+#: skipped): fresh camera noise per trial, clear of the database's frames.
+TRIAL_FRAME_STRIDE = 100_000
+
+
+def trial_frame_offset(trial: int) -> int:
+    """First camera frame index of closed-loop trial ``trial`` (an integer >= 0).
+
+    Each trial owns a block of ``2 * TRIAL_FRAME_STRIDE`` frame indices, starting at
+    ``2 * TRIAL_FRAME_STRIDE * (trial + 1)``. The block that holds the Fig. 7 evaluation's
+    frames (from :data:`EVAL_FRAME_OFFSET`) is skipped, so no trial repeats the camera
+    noise of an evaluation frame: trials 0-3 start at 200 000 to 800 000, trials 4, 5, ...
+    at 1 200 000, 1 400 000, ...
+    """
+    k = check_int("trial", trial, 0)
+    block = 2 * TRIAL_FRAME_STRIDE
+    offset = block * (k + 1)
+    return offset + block if offset >= EVAL_FRAME_OFFSET else offset
 
 
 @runtime_checkable

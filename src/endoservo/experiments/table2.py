@@ -33,7 +33,7 @@ from endoservo.experiments.closed_loop import (
     run_closed_loop,
     sine_evaluation_mask,
 )
-from endoservo.experiments.sensors import SimulatedCamera
+from endoservo.experiments.sensors import SimulatedCamera, trial_frame_offset
 from endoservo.experiments.trajectories import SineTrajectory
 from endoservo.parallel import LOOP_TORCH_THREADS, run_tasks, torch_threads
 from endoservo.plant.config import PlantConfig
@@ -61,10 +61,6 @@ PAPER_TABLE2: dict[tuple[float, str, int], tuple[float, float]] = {
 }
 
 FloatArray = NDArray[np.float64]
-
-#: Frame indices of trial k start at 2·(k + 1) times this: fresh camera noise per trial,
-#: clear of the database's frames (from 0).
-TRIAL_FRAME_STRIDE = 100_000
 
 
 class _OffsetRenderer:
@@ -101,7 +97,7 @@ def run_trial(
             scene or SceneConfig(), background=background, seed=0, background_seed=0
         )
         camera = SimulatedCamera(
-            _OffsetRenderer(renderer, 2 * TRIAL_FRAME_STRIDE * (trial + 1)),
+            _OffsetRenderer(renderer, trial_frame_offset(trial)),
             plant,
             # the frames come every period_ticks (33 ticks, not 1/30 s): blur from that
             frame_period_s=config.vision_schedule().period_s,
