@@ -103,3 +103,39 @@ def test_replace_dir_that_cannot_move_the_old_one_aside_leaves_nothing(tmp_path,
         replace_dir(new, dest)
     assert (dest / "results.json").read_text() == "old"
     assert sorted(p.name for p in tmp_path.iterdir()) == [new.name, "run"]  # no .run.old.*
+
+
+def test_concurrent_replace_dir_onto_one_destination_all_succeed(tmp_path):
+    """Two runs into the same --out at once: both publish, the last one wins whole."""
+    import threading
+
+    dest = tmp_path / "run"
+    dest.mkdir()
+    (dest / "results.json").write_text("old")
+    for _ in range(20):
+        n = 6
+        stages = []
+        for i in range(n):
+            stage = staging_dir(tmp_path, ".run.")
+            (stage / "results.json").write_text(str(i))
+            (stage / f"only_{i}.csv").write_text(str(i))
+            stages.append(stage)
+        barrier = threading.Barrier(n)
+        errors: list[BaseException] = []
+
+        def publish(stage, barrier=barrier, errors=errors):
+            barrier.wait()
+            try:
+                replace_dir(stage, dest)
+            except BaseException as exc:  # collected for the assertion
+                errors.append(exc)
+
+        threads = [threading.Thread(target=publish, args=(s,)) for s in stages]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert errors == []
+        winner = (dest / "results.json").read_text()
+        assert sorted(p.name for p in dest.iterdir()) == ["only_" + winner + ".csv", "results.json"]
+        assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # nothing left beside it

@@ -10,11 +10,13 @@ starts any long computation.
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import json
 import os
 import shutil
 import tempfile
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -96,7 +98,9 @@ def replace_dir(staging: str | os.PathLike[str], dest: str | os.PathLike[str]) -
     :func:`staging_dir` in ``dest``'s parent). The old ``dest`` is first renamed aside and
     deleted only once the new one is in place, so ``dest`` holds either the old directory
     or the new one, never a mixture, and no file of the old one survives in the new.
-    (Between the two renames ``dest`` is briefly absent.)
+    (Between the two renames ``dest`` is briefly absent.) Concurrent calls onto the same
+    ``dest`` are serialised by an exclusive lock on its parent directory, so two runs into
+    one directory both succeed and the one that finishes last wins.
 
     Returns
     -------
@@ -104,24 +108,36 @@ def replace_dir(staging: str | os.PathLike[str], dest: str | os.PathLike[str]) -
         ``dest``.
     """
     src, target = Path(staging), Path(dest)
-    old = None
-    if target.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{target.name[:64]}.old.", dir=target.parent))
+    with _locked(target.parent):
+        old = None
+        if target.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{target.name[:64]}.old.", dir=target.parent))
+            try:
+                os.rename(target, old / target.name)  # a rename within the parent: no copy
+            except BaseException:
+                old.rmdir()
+                raise
         try:
-            os.rename(target, old / target.name)  # a rename within the parent: no copy
+            os.rename(src, target)
         except BaseException:
-            old.rmdir()
+            if old is not None:  # put the old directory back
+                os.rename(old / target.name, target)
+                shutil.rmtree(old, ignore_errors=True)
             raise
-    try:
-        os.rename(src, target)
-    except BaseException:
-        if old is not None:  # put the old directory back
-            os.rename(old / target.name, target)
-            shutil.rmtree(old, ignore_errors=True)
-        raise
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
     return target
+
+
+@contextlib.contextmanager
+def _locked(directory: Path) -> Iterator[None]:
+    """Hold an exclusive advisory lock (``flock``) on ``directory`` while the block runs."""
+    fd = os.open(directory, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def ensure_output_dir(path: str | os.PathLike[str], option: str = "--out") -> Path:
