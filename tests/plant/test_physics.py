@@ -375,3 +375,77 @@ def test_joint_damping_relaxes_a_step_by_implicit_euler(damping):
     assert theta0[5] == pytest.approx(rest, abs=1e-4) and e[1] > 0.3 * rest
     # K·dt from the same spring, whatever the damping (0.0385 N·mm/rad·s here)
     assert (1.0 / r[0] - 1.0) * damping == pytest.approx(0.03850, rel=2e-3)
+
+
+# Which elements are slack is part of each step's solution (physics.joint_step): a pattern
+# decided once from the trial state let a node slide almost unresisted and end the step
+# 11 N over its capacity on 9 % of the paper profile's steps at 90 deg.
+NODE_FORCE_TOL_N = 1e-3  # the joint's geometry is linearised over one step: 1e-4 N here
+SLACK_DT_TOL_DEG = 0.05
+
+
+def test_every_node_ends_each_step_within_its_capstan_capacity():
+    """At 270 deg the releasing tendon goes slack, and on many more steps the trial state
+    (motors moved, nodes held) has an element shortened below its rest length that the
+    solved step stretches again: either way every node must end the step balanced."""
+    cfg = dataclasses.replace(load_profile("paper").plant, n_joints=1)
+    bend = 270.0
+    mu_dphi = cfg.tendon.friction_coefficient * total_bend_rad(cfg.tendon, bend)
+    mu_dphi /= cfg.tendon.n_elements - 1
+    sine = SineTrajectory(amplitude_deg=(50.0,), offset_deg=(0.0,), phase_deg=(0.0,), periods=2)
+    _, cmd = sine.sample(cfg.dt_s)
+    plant = TendonSheathPlant(cfg, bend)
+    before = plant.tension_profiles_n()[0]
+    worst, slack_steps = -np.inf, 0
+    for c in cmd:
+        plant.step(c)
+        after = plant.tension_profiles_n()[0]
+        capacity = mu_dphi * 0.5 * (before[:, 1:] + before[:, :-1])  # the step's start
+        worst = max(worst, float((np.abs(np.diff(after, axis=1)) - capacity).max()))
+        slack_steps += bool((after == 0.0).any())
+        before = after
+    assert slack_steps > 100  # steps that end with a slack element
+    assert worst < NODE_FORCE_TOL_N  # 7.5 N with the slack pattern of the trial state
+
+
+def test_a_long_step_that_slackens_a_tendon_lands_on_the_same_equilibrium():
+    """A frictionless, stiff joint ramped to 60 deg: one 10 ms step releases more wire than
+    the pretension holds, which must not let the joint overshoot (it did, by 8 deg)."""
+    ideal = MotorConfig(counts_per_rev=0, time_constant_s=0.0, max_speed_deg_s=1e6)
+    tendon = TendonSheathParams(
+        friction_coefficient=0.0,
+        tendon_ea_n=2e4,
+        pretension_n=5.0,
+        backbone_stiffness_nmm_per_rad=1.0,
+        joint_damping_nmms_per_rad=0.0,
+    )
+    end = {}
+    for dt in (0.001, 0.01):
+        cfg = PlantConfig(tendon=tendon, motor=ideal, n_joints=1, dt_s=dt)
+        n = round(1.0 / dt)
+        cmd = np.concatenate([np.linspace(0.0, 60.0, n), np.full(n, 60.0)])[:, None]
+        theta = TendonSheathPlant(cfg, 0.0).simulate(cmd).theta_deg[:, 0]
+        end[dt] = (theta[n - 1], theta[-1])
+    assert end[0.01][0] == pytest.approx(end[0.001][0], abs=SLACK_DT_TOL_DEG)
+    assert end[0.01][1] == pytest.approx(end[0.001][1], abs=SLACK_DT_TOL_DEG)
+
+
+def test_undamped_plant_converges_at_first_order_in_the_step():
+    base = dataclasses.replace(load_profile("paper").plant, n_joints=1)
+    cfg = dataclasses.replace(
+        base,
+        motor=MotorConfig(counts_per_rev=0, time_constant_s=0.0, max_speed_deg_s=1e5),
+        tendon=dataclasses.replace(
+            base.tendon, joint_damping_nmms_per_rad=0.0, sheath_damping_ns_per_mm=0.0
+        ),
+    )
+    sine = SineTrajectory(amplitude_deg=(50.0,), offset_deg=(0.0,), phase_deg=(0.0,), periods=2)
+    t_ref = np.arange(5.0, 10.0, 0.002)
+    theta = {}
+    for dt in (0.002, 0.001, 0.00025):
+        t, cmd = sine.sample(dt)
+        run = TendonSheathPlant(dataclasses.replace(cfg, dt_s=dt), 180.0).simulate(cmd)
+        theta[dt] = np.interp(t_ref, t, run.theta_deg[:, 0])
+    err = {dt: np.abs(theta[dt] - theta[0.00025]).max() for dt in (0.002, 0.001)}
+    assert err[0.001] < SLACK_DT_TOL_DEG  # 0.011 deg; 1.4 deg with the slack decided once
+    assert 1.5 < err[0.002] / err[0.001] < 4.0  # 2.0: first order

@@ -29,16 +29,21 @@ step. Its optimality conditions are exactly stick (|force| ≤ capacity, δ = 0)
 (force = capacity, opposing the motion) at every node. We solve it with a primal-dual
 active-set (semi-smooth Newton) method on the tridiagonal system, warm-started from the
 previous step's stick/slip pattern, which converges in one to a few iterations. Block
-pivoting is not monotone, though, and it can cycle: on about 7 % of the steps of the
-``paper`` profile at 180° (far less at small bends), mostly around reversals. Then a
-coarse coordinate descent (always convergent for this convex problem) supplies a pattern
-from which the active-set method finishes exactly; these steps are counted as fallbacks.
+pivoting is not monotone, though, and it can cycle: on 0.1-0.3 % of the steps of the
+``paper`` profile on the reference sine (0-360°), around reversals. Then a coarse
+coordinate descent (always convergent for this convex problem) supplies a pattern from
+which the active-set method finishes exactly; these steps are counted as fallbacks.
 
 Inertia is neglected: the bench's joint and tendons are light and slow, so the plant is
 quasi-static plus damping. A wire cannot push: an element whose stretch would make its
-tension negative is slack (zero tension, almost no stiffness), decided from the trial
-state at the start of each step. On the real bench the releasing tendon does go slack
-in the largest bends.
+tension negative is slack (zero tension, almost no stiffness). Which elements are slack
+is part of the solution. Each step is solved with the slack pattern of its trial state,
+then again with the pattern of its result, until the two agree (two solves suffice on
+every step of the reference sine; a step whose pattern never settles counts as a
+fallback). The trial state alone is often wrong: a release of more wire than an
+element's tension holds shortens it in the trial state, and the node behind it then slid
+unresisted (on 30 % of the ``paper`` profile's steps at 180° the pattern changed). On the
+real bench the releasing tendon does go slack in the largest bends (here from about 270°).
 
 Units: mm, N, rad and s inside the kernels.
 """
@@ -79,6 +84,10 @@ POLISH_ITER = 5
 FALLBACK_SWEEPS = 2000
 #: Stiffness left in a slack element, relative to a taut one (keeps H positive definite).
 SLACK_STIFFNESS_RATIO = 1e-6
+#: Solves per step at most while the slack pattern settles (see :func:`joint_step`).
+MAX_SLACK_ITER = 8
+#: Rows of the scratch array of :func:`joint_step`.
+WORK_ROWS = 16
 
 
 @njit(cache=True, fastmath=False)
@@ -98,13 +107,14 @@ def joint_geometry(theta: float, r: float, b: float, d: float) -> tuple:
 
 
 @njit(cache=True)
-def tendon_tensions(
+def elastic_tensions(
     y: np.ndarray, n: int, x_a: float, x_b: float, dla: float, dlb: float, k_e: float, t0: float,
     ta: np.ndarray, tb: np.ndarray,
 ) -> None:  # fmt: skip
-    """Element tensions (N) of both tendons, written into ``ta`` and ``tb`` (length n + 1).
+    """Elastic forces ``T0 + k_e·stretch`` (N) of the elements of both tendons (length n + 1).
 
-    A wire cannot push: an element shortened below its rest length is slack (T = 0).
+    Negative where an element is shortened below its rest length: what the element would
+    carry if a wire could push (see :func:`tendon_tensions`).
     """
     m = 2 * n + 1
     ta[0] = t0 + k_e * (x_a - y[0])
@@ -115,6 +125,18 @@ def tendon_tensions(
     for k in range(1, n):
         tb[k] = t0 + k_e * (y[m - k - 1] - y[m - k])
     tb[n] = t0 + k_e * (dlb - y[n + 1])
+
+
+@njit(cache=True)
+def tendon_tensions(
+    y: np.ndarray, n: int, x_a: float, x_b: float, dla: float, dlb: float, k_e: float, t0: float,
+    ta: np.ndarray, tb: np.ndarray,
+) -> None:  # fmt: skip
+    """Element tensions (N) of both tendons, written into ``ta`` and ``tb`` (length n + 1).
+
+    A wire cannot push: an element shortened below its rest length is slack (T = 0).
+    """
+    elastic_tensions(y, n, x_a, x_b, dla, dlb, k_e, t0, ta, tb)
     for k in range(n + 1):
         ta[k] = max(ta[k], 0.0)
         tb[k] = max(tb[k], 0.0)
@@ -279,7 +301,12 @@ def joint_step(
     """Advance one joint by one step: the tendons move from ``x_*_old`` to ``x_*`` (mm pulled in).
 
     ``y`` (2n+1,) and ``slip`` (int8, 2n+1) are updated in place. ``work`` is scratch of
-    shape (13, 2n+1). Returns the solver's iteration count (−1: fallback used).
+    shape (WORK_ROWS, 2n+1). Returns the solver's iteration count (−1: a fallback was used).
+
+    Which elements are slack is part of the solution: the step is solved with the pattern
+    of the trial state, and re-solved with the pattern of its result until the two agree
+    (at most :data:`MAX_SLACK_ITER` solves), so that no element ends the step carrying a
+    force its pattern did not allow.
     """
     m = 2 * n + 1
     k_e = p[P_K_E]
@@ -299,6 +326,11 @@ def joint_step(
     cap = work[5, :m]
     delta = work[6, :m]
     scratch = work[7:11, :m]
+    ka = work[11, : n + 1]
+    kb = work[12, : n + 1]
+    ea = work[13, : n + 1]
+    eb = work[14, : n + 1]
+    y_new = work[15, :m]
     theta = y[n]
     dla, dlb, sa, sb, ca, cb = joint_geometry(theta, r, b, d)
     # Capacities from the tensions at the start of the step (explicit capstan).
@@ -307,32 +339,60 @@ def joint_step(
         cap[i - 1] = mu_dphi * max(0.5 * (ta[i - 1] + ta[i]), 0.0)
         cap[m - i] = mu_dphi * max(0.5 * (tb[i - 1] + tb[i]), 0.0)
     cap[n] = 0.0
-    # Gradient after the motors moved (trial state: every node stuck, joint fixed).
-    tendon_tensions(y, n, x_a, x_b, dla, dlb, k_e, t0, ta, tb)
-    for i in range(1, n + 1):
-        g[i - 1] = ta[i] - ta[i - 1]
-        g[m - i] = tb[i - 1] - tb[i]
-    g[n] = ta[n] * sa + tb[n] * sb + k_j * theta
-    # Hessian: a slack element (T = 0) contributes (almost) no stiffness.
-    ka = work[11, : n + 1]
-    kb = work[12, : n + 1]
+    # Elastic forces after the motors moved (trial state: every node stuck, joint fixed);
+    # the first slack pattern is the trial state's.
+    elastic_tensions(y, n, x_a, x_b, dla, dlb, k_e, t0, ea, eb)
     for k in range(n + 1):
-        ka[k] = k_e if ta[k] > 0.0 else SLACK_STIFFNESS_RATIO * k_e
-        kb[k] = k_e if tb[k] > 0.0 else SLACK_STIFFNESS_RATIO * k_e
+        ka[k] = k_e if ea[k] > 0.0 else SLACK_STIFFNESS_RATIO * k_e
+        kb[k] = k_e if eb[k] > 0.0 else SLACK_STIFFNESS_RATIO * k_e
     node_damp = c_n / dt
-    for i in range(1, n + 1):
-        diag[i - 1] = ka[i - 1] + ka[i] + node_damp
-        diag[m - i] = kb[i - 1] + kb[i] + node_damp
-    for k in range(1, n):
-        off[k - 1] = -ka[k]
-        off[m - k - 1] = -kb[k]
-    diag[n] = ka[n] * sa * sa + kb[n] * sb * sb + max(ta[n] * ca + tb[n] * cb, 0.0) + k_j + c_j / dt
-    off[n - 1] = ka[n] * sa
-    off[n] = -kb[n] * sb
-    it = solve_friction_qp(diag, off, g, cap, frictional, slip, delta, scratch)
+    iterations = 0
+    fallback = False
+    for _ in range(MAX_SLACK_ITER):
+        # A taut element carries its elastic force, a slack one none, and (almost) no
+        # stiffness: the energy of this pattern is exactly quadratic in the step.
+        for k in range(n + 1):
+            ta[k] = ea[k] if ka[k] == k_e else 0.0
+            tb[k] = eb[k] if kb[k] == k_e else 0.0
+        for i in range(1, n + 1):
+            g[i - 1] = ta[i] - ta[i - 1]
+            g[m - i] = tb[i - 1] - tb[i]
+        g[n] = ta[n] * sa + tb[n] * sb + k_j * theta
+        for i in range(1, n + 1):
+            diag[i - 1] = ka[i - 1] + ka[i] + node_damp
+            diag[m - i] = kb[i - 1] + kb[i] + node_damp
+        for k in range(1, n):
+            off[k - 1] = -ka[k]
+            off[m - k - 1] = -kb[k]
+        diag[n] = (
+            ka[n] * sa * sa + kb[n] * sb * sb + max(ta[n] * ca + tb[n] * cb, 0.0) + k_j + c_j / dt
+        )
+        off[n - 1] = ka[n] * sa
+        off[n] = -kb[n] * sb
+        it = solve_friction_qp(diag, off, g, cap, frictional, slip, delta, scratch)
+        if it < 0:
+            fallback = True
+        else:
+            iterations += it
+        # The elastic forces at the result, with the joint geometry linearised as in H.
+        for i in range(m):
+            y_new[i] = y[i] + delta[i]
+        dtheta = delta[n]
+        elastic_tensions(y_new, n, x_a, x_b, dla + sa * dtheta, dlb + sb * dtheta, k_e, t0,
+                         ta, tb)  # fmt: skip
+        consistent = True
+        for k in range(n + 1):
+            if (ta[k] > 0.0) != (ka[k] == k_e) or (tb[k] > 0.0) != (kb[k] == k_e):
+                consistent = False
+            ka[k] = k_e if ta[k] > 0.0 else SLACK_STIFFNESS_RATIO * k_e
+            kb[k] = k_e if tb[k] > 0.0 else SLACK_STIFFNESS_RATIO * k_e
+        if consistent:
+            break
+    else:
+        fallback = True  # the slack pattern did not settle: keep the last solve
     for i in range(m):
         y[i] += delta[i]
-    return it
+    return -1 if fallback else iterations
 
 
 @njit(cache=True)

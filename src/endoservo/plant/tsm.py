@@ -167,7 +167,7 @@ class TendonSheathPlant:
         self._params = self._pack(config, sheath_bend_deg)
         self._frictional = np.ones(m, dtype=np.bool_)
         self._frictional[self._n] = False
-        self._work = np.zeros((13, m))
+        self._work = np.zeros((physics.WORK_ROWS, m))
         self._stats = np.zeros(3)
         self._y = np.zeros((config.n_joints, m))
         self._slip = np.zeros((config.n_joints, m), dtype=np.int8)
