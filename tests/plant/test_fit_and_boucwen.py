@@ -8,7 +8,14 @@ import pytest
 from endoservo.errors import EndoservoError
 from endoservo.plant.boucwen import BoucWenParams, BoucWenPlant, bouc_wen_response
 from endoservo.plant.config import PlantConfig, TendonSheathParams
-from endoservo.plant.fit import evaluate_physics, fit_bouc_wen, fit_physics, simulate_recording
+from endoservo.plant.fit import (
+    PHYSICS_BOUNDS,
+    evaluate_physics,
+    fit_bouc_wen,
+    fit_physics,
+    simulate_recording,
+)
+from endoservo.plant.profiles import load_profile
 from endoservo.plant.recordings import Recording
 from endoservo.plant.tsm import Plant, TendonSheathPlant
 
@@ -45,6 +52,22 @@ def test_fit_recovers_shared_parameters_from_two_bends():
     assert result.config.tendon.friction_coefficient == pytest.approx(0.3, rel=RECOVERY_REL_TOL)
     assert result.config.tendon.routing_bend_deg == pytest.approx(120.0, rel=RECOVERY_REL_TOL)
     assert max(f.rmse_deg for f in result.fits) < 0.2
+
+
+def test_fit_from_its_default_start_recovers_all_six_parameters():
+    """A user's fit with every default: the `recorded` profile's physics, four bends, 12.7 s
+    each. From ``PlantConfig()`` the same search stopped at RMSE 2.8-5.4 deg."""
+    truth = dataclasses.replace(load_profile("recorded").plant, n_joints=1)
+    bends = [0.0, 90.0, 180.0, 270.0]
+    t = 0.025 * np.arange(509)
+    desired = 60.0 * np.sin(t)
+    stub = Recording("stub", t, desired, np.zeros_like(t))
+    recs = [Recording(f"b{b:.0f}", t, desired, simulate_recording(truth, stub, b)) for b in bends]
+    result = fit_physics(recs, bends)
+    for name in PHYSICS_BOUNDS:
+        fitted, true = getattr(result.config.tendon, name), getattr(truth.tendon, name)
+        assert fitted == pytest.approx(true, rel=RECOVERY_REL_TOL), name
+    assert max(f.rmse_deg for f in result.fits) < 0.01
 
 
 def test_fit_input_errors():

@@ -142,7 +142,9 @@ def fit_physics(
         The recordings and the bend (deg) each was recorded at.
     base
         Config whose other fields (pretension, geometry, motors, dt) are kept; its values
-        of the fitted parameters are one of the starting points.
+        of the fitted parameters are one of the starting points. Default: the ``paper``
+        profile's, as for ``endoservo plant fit`` (from ``PlantConfig()``'s soft tendons
+        the default search stops far from a known truth).
     parameters
         Which :class:`TendonSheathParams` fields to fit (keys of :data:`PHYSICS_BOUNDS`).
     global_samples
@@ -159,7 +161,10 @@ def fit_physics(
         Called as ``progress(evaluations, best_rmse_deg)`` after each evaluation.
     """
     _check_inputs(recordings, bends_deg)
-    base = base or PlantConfig()
+    if base is None:
+        from endoservo.plant.profiles import load_profile
+
+        base = load_profile("paper").plant
     unknown = [p for p in parameters if p not in PHYSICS_BOUNDS]
     if unknown or not parameters:
         raise EndoservoError(
