@@ -1,6 +1,9 @@
 """Atomic writes and output directories: the file appears whole or not at all, and a bad
 path is a clear error naming it."""
 
+from pathlib import Path
+
+import numpy as np
 import pytest
 
 from endoservo.errors import EndoservoError
@@ -139,3 +142,44 @@ def test_concurrent_replace_dir_onto_one_destination_all_succeed(tmp_path):
         winner = (dest / "results.json").read_text()
         assert sorted(p.name for p in dest.iterdir()) == ["only_" + winner + ".csv", "results.json"]
         assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # nothing left beside it
+
+
+def test_read_json_accepts_a_bom_and_refuses_repeated_keys_and_directories(tmp_path):
+    from endoservo.io import read_json
+
+    bom = tmp_path / "bom.json"
+    bom.write_bytes(b'\xef\xbb\xbf{"pid": {"kp": 0.3}}')
+    assert read_json(bom, "loop config") == {"pid": {"kp": 0.3}}
+    dup = tmp_path / "dup.json"
+    dup.write_text('{"pid": {"kp": 0.3, "kp": 3.0}}')
+    with pytest.raises(EndoservoError, match=r"dup\.json is corrupted.*'kp' appears twice"):
+        read_json(dup, "loop config")
+    with pytest.raises(EndoservoError, match="is a directory; expected the loop config"):
+        read_json(tmp_path, "loop config")
+
+
+def test_read_json_that_cannot_be_read_names_the_file(tmp_path, monkeypatch):
+    from endoservo.io import read_json
+
+    path = tmp_path / "meta.json"
+    path.write_text("{}")
+
+    def refuse(self):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(Path, "read_bytes", refuse)
+    with pytest.raises(EndoservoError, match=r"meta.json cannot be read \(Permission denied\)"):
+        read_json(path, "model metadata")
+
+
+def test_json_writes_non_finite_numbers_as_null(tmp_path):
+    import json
+
+    from endoservo.io import write_json_atomic
+
+    path = write_json_atomic(
+        tmp_path / "r.json",
+        {"rmse_deg": float("inf"), "rows": [1.5, float("nan"), (np.float64("-inf"), 2)]},
+    )
+    assert json.loads(path.read_text()) == {"rmse_deg": None, "rows": [1.5, None, [None, 2]]}
+    assert "Infinity" not in path.read_text() and "NaN" not in path.read_text()

@@ -13,6 +13,7 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import json
+import math
 import os
 import shutil
 import tempfile
@@ -185,9 +186,25 @@ def write_text_atomic(path: str | os.PathLike[str], text: str) -> Path:
     return atomic_write(path, lambda p: p.write_text(text, encoding="utf-8"))
 
 
+def _finite_or_null(obj: Any) -> Any:
+    """``obj`` with every non-finite float (NaN, ±inf) replaced by None (JSON null)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite_or_null(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite_or_null(v) for v in obj]
+    return obj
+
+
 def write_json_atomic(path: str | os.PathLike[str], obj: Any) -> Path:
-    """Write ``obj`` as indented JSON to ``path`` atomically."""
-    return write_text_atomic(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+    """Write ``obj`` as indented JSON to ``path`` atomically.
+
+    A non-finite float (NaN, ±inf) is written as null: JSON has no such numbers, and
+    Python's ``NaN`` / ``Infinity`` tokens are not valid JSON for other readers.
+    """
+    text = json.dumps(_finite_or_null(obj), indent=2, sort_keys=False, allow_nan=False)
+    return write_text_atomic(path, text + "\n")
 
 
 def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
@@ -218,16 +235,37 @@ def read_json(
     from endoservo.errors import EndoservoError
 
     p = Path(path)
+    expected = missing or f"expected the {what}"
+    if p.is_dir():
+        raise EndoservoError(f"{p} is a directory; {expected}")
     if not p.is_file():
-        raise EndoservoError(f"{p} does not exist; {missing or f'expected the {what}'}")
+        raise EndoservoError(f"{p} does not exist; {expected}")
     subject = f"the {what} is " if what else ""
     try:
-        obj = json.loads(p.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise EndoservoError(f"{p} cannot be read ({exc.strerror or exc})") from None
+    try:
+        obj = json.loads(data.decode("utf-8-sig"), object_pairs_hook=_unique_keys)
+    except (json.JSONDecodeError, UnicodeDecodeError, _DuplicateKeyError) as exc:
         raise EndoservoError(f"{p} is corrupted: {subject}not valid JSON ({exc})") from None
     if not isinstance(obj, dict):
         raise EndoservoError(f"{p} is corrupted: {subject}not a JSON object")
     return obj
+
+
+class _DuplicateKeyError(ValueError):
+    """A JSON object names one key twice (Python's json keeps the last one silently)."""
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    """``object_pairs_hook`` of :func:`read_json`: a dict, refusing a repeated key."""
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKeyError(f"key {key!r} appears twice in one object")
+        out[key] = value
+    return out
 
 
 def read_format_record(path: str | os.PathLike[str], fmt: str, version: int, missing: str) -> dict:
