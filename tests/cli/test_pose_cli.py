@@ -442,6 +442,27 @@ def test_bench_loop_bad_input_fails_before_the_model_is_loaded(tmp_path, extra, 
         )  # fmt: skip
 
 
+def write_one_joint_profile(path):
+    """The `paper` profile with one joint: a plant no closed-loop command can drive."""
+    from dataclasses import replace
+
+    from endoservo.plant.profiles import load_profile, save_profile
+
+    paper = load_profile("paper")
+    return save_profile(path, replace(paper, plant=replace(paper.plant, n_joints=1)))
+
+
+def test_run_refuses_a_one_joint_profile_before_any_work(tmp_path, monkeypatch):
+    """It failed only after training and Fig. 7, inside the first closed-loop trial."""
+    monkeypatch.setenv("ENDOSERVO_CACHE", str(tmp_path / "cache"))
+    profile = write_one_joint_profile(tmp_path / "nj1.json")
+    with pytest.raises(EndoservoError, match=r"the plant profile has n_joints=1; valid: 2"):
+        runner.invoke(app, ["run", "--preset", "quick", "--out", str(tmp_path / "out"),
+                            "--profile", str(profile)], catch_exceptions=False)  # fmt: skip
+    assert not (tmp_path / "cache").exists()  # no database, model or run was started
+    assert list((tmp_path / "out").iterdir()) == []
+
+
 @pytest.mark.parametrize(
     ("extra", "match"),
     [
@@ -450,6 +471,8 @@ def test_bench_loop_bad_input_fails_before_the_model_is_loaded(tmp_path, extra, 
         (["--background", "BAD"], "could not be read as an image"),
         (["--out", "FILE/sub"], "--out=.* cannot be created or written to"),
         (["--json", "FILE/x.json"], "the directory of --json=.* is an existing file"),
+        (["--profile", "NJ1"], r"the plant profile has n_joints=1; valid: 2"),
+        (["--loop-config", "SLOW"], r"vision_rate_hz=0.001 is out of range; valid: 0.1 Hz"),
     ],
 )
 def test_experiment_bad_input_fails_before_any_work(tmp_path, extra, match):
@@ -459,8 +482,11 @@ def test_experiment_bad_input_fails_before_any_work(tmp_path, extra, match):
     (tmp_path / "BAD").write_bytes(b"not an image")
     three = {k: [1.0] * 3 for k in ("kp", "ki", "kd", "limit_deg")}
     (tmp_path / "LOOP3").write_text(json.dumps({"pid": three}))
+    (tmp_path / "SLOW").write_text(json.dumps({"vision_rate_hz": 0.001}))
+    write_one_joint_profile(tmp_path / "NJ1")
     args = [a.replace("BAD", str(tmp_path / "BAD")).replace("FILE", str(tmp_path / "FILE"))
-            .replace("LOOP3", str(tmp_path / "LOOP3")) for a in extra]  # fmt: skip
+            .replace("LOOP3", str(tmp_path / "LOOP3")).replace("SLOW", str(tmp_path / "SLOW"))
+            .replace("NJ1", str(tmp_path / "NJ1")) for a in extra]  # fmt: skip
     with pytest.raises(EndoservoError, match=match):
         runner.invoke(
             app,

@@ -56,6 +56,9 @@ def test_measured_latency_is_capped_before_the_next_capture():
         ({"vision_rate_hz": -30.0}, "vision_rate_hz"),
         ({"vision_rate_hz": float("nan")}, "vision_rate_hz"),
         ({"vision_rate_hz": 2000.0}, "exceeds control_rate_hz"),
+        # a frame every 1000 s (or 1e300): the trial would silently be open loop
+        ({"vision_rate_hz": 0.001}, r"vision_rate_hz=0.001 is out of range; valid: 0.1 Hz"),
+        ({"vision_rate_hz": 1e-300}, "vision_rate_hz=1e-300 is out of range"),
         ({"control_rate_hz": 0.0}, "control_rate_hz"),
         ({"control_rate_hz": -1000.0}, "control_rate_hz"),
         ({"latency_s": 0.033}, "latency_s"),

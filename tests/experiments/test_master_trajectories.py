@@ -93,6 +93,8 @@ def test_a_spreadsheet_csv_with_a_byte_order_mark_reads_as_without(tmp_path):
         ("t_s,theta1_deg,theta2_deg\n0,0,0\n1,nan,0\n", "not a finite number"),
         ("t_s,theta1_deg,theta2_deg\n0,0,0\n1,0\n", "2 cells"),
         ("t_s,theta1_deg,theta2_deg\n0,0,0\n", ">= 2"),
+        # refused before its 1e12-tick grid is allocated (7 TiB)
+        ("t_s,theta1_deg,theta2_deg\n0,0,0\n1e9,10,10\n", "spans 1e.09 s; valid: at most 3600 s"),
     ],
 )
 def test_bad_master_csv_is_rejected_with_a_clear_error(tmp_path, text, match):

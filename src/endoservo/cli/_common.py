@@ -28,6 +28,10 @@ LoopConfigOpt = Annotated[
 ]
 
 
+#: Joints of every closed loop the commands run (θ1, θ2).
+LOOP_JOINTS = 2
+
+
 def loop_config(path: Path | None, n_joints: int, dt_s: float) -> ClosedLoopConfig:
     """The closed-loop settings of ``--loop-config`` (the defaults without one), checked
     against the plant's ``n_joints`` and time step ``dt_s`` (s) before any work.
@@ -40,19 +44,26 @@ def loop_config(path: Path | None, n_joints: int, dt_s: float) -> ClosedLoopConf
 
     from endoservo.experiments.closed_loop import ClosedLoopConfig, load_loop_config
 
+    if n_joints != LOOP_JOINTS:
+        raise EndoservoError(
+            f"the plant profile has n_joints={n_joints}; valid: {LOOP_JOINTS} (the closed "
+            "loop's masters, estimator and Eq. 5-6 are for θ1 and θ2)"
+        )
     default = ClosedLoopConfig()
     if path is None:
-        return default
-    config = dataclasses.replace(
-        load_loop_config(path),
-        compensator=default.compensator,
-        seed=default.seed,
-        observe_vision=default.observe_vision,
-    )
+        config = default
+    else:
+        config = dataclasses.replace(
+            load_loop_config(path),
+            compensator=default.compensator,
+            seed=default.seed,
+            observe_vision=default.observe_vision,
+        )
     try:
         config.check_plant(n_joints, dt_s)
     except EndoservoError as exc:
-        raise EndoservoError(f"--loop-config={path}: {exc}") from None
+        where = f"--loop-config={path}" if path is not None else "the default loop config"
+        raise EndoservoError(f"{where}: {exc}") from None
     return config
 
 

@@ -82,6 +82,8 @@ FloatArray = NDArray[np.float64]
 HARD_LIMIT_DEG = 90.0
 #: The ratio control/vision rate must be within this relative distance of an integer.
 RATE_TOLERANCE = 0.02
+#: Slowest camera (Hz): one frame every 10 s.
+MIN_VISION_RATE_HZ = 0.1
 #: Anti-windup schemes of :class:`PIDConfig`.
 ANTI_WINDUP = ("conditional", "back-calculation", "none")
 
@@ -326,7 +328,7 @@ def make_schedule(
     control_rate_hz
         Control (and plant) rate, Hz, in (0, 100000].
     vision_rate_hz
-        Camera / estimator rate, Hz, in (0, control_rate_hz]. The ratio must be within
+        Camera / estimator rate, Hz, in [0.1, control_rate_hz]. The ratio must be within
         :data:`RATE_TOLERANCE` of an integer: 1000/30 gives a frame every 33rd tick
         (30.3 Hz), 1000/400 (2.5 ticks) is rejected.
     latency_s
@@ -347,6 +349,11 @@ def make_schedule(
     if control <= 0.0:
         raise EndoservoError(f"control_rate_hz={control_rate_hz!r} must be > 0 Hz")
     vision = check_positive("vision_rate_hz", vision_rate_hz)
+    if vision < MIN_VISION_RATE_HZ:  # a frame every 10 s at most: slower is open loop
+        raise EndoservoError(
+            f"vision_rate_hz={vision_rate_hz!r} is out of range; valid: "
+            f"{MIN_VISION_RATE_HZ:g} Hz <= vision_rate_hz <= control_rate_hz"
+        )
     if vision > control:
         raise EndoservoError(
             f"vision_rate_hz={vision_rate_hz!r} exceeds control_rate_hz={control:g}; "

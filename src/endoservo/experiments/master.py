@@ -114,6 +114,10 @@ def teleop_trajectory(
     return t, out
 
 
+#: Longest master CSV replayed (s): one hour, 3.6 M control ticks at 1 kHz.
+MAX_MASTER_SPAN_S = 3600.0
+
+
 def load_master_csv(
     path: str | Path,
     dt_s: float = 0.001,
@@ -140,7 +144,8 @@ def load_master_csv(
     EndoservoError
         If the file is missing or unreadable, its header differs, a cell is not a finite
         number, time does not strictly increase, an angle is out of range, or it spans
-        less than one control period. The message names the row and column.
+        less than one control period or more than :data:`MAX_MASTER_SPAN_S`. The message
+        names the row and column.
     """
     p = Path(path)
     dt = check_range("dt_s", dt_s, 1e-5, 0.05, " s")
@@ -198,10 +203,15 @@ def load_master_csv(
                 f"master CSV {p.name!r}, line {lines[r]}: {MASTER_CSV_COLUMNS[j + 1]}="
                 f"{col[r]:g} is out of range; valid: {lo:g} to {hi:g} deg"
             )
-    steps = int(np.floor((t[-1] - t[0]) / dt + 1e-9))
+    span = t[-1] - t[0]
+    if span > MAX_MASTER_SPAN_S:  # before the grid is allocated
+        raise EndoservoError(
+            f"master CSV {p.name!r} spans {span:g} s; valid: at most {MAX_MASTER_SPAN_S:g} s"
+        )
+    steps = int(np.floor(span / dt + 1e-9))
     if steps < 1:
         raise EndoservoError(
-            f"master CSV {p.name!r} spans {t[-1] - t[0]:g} s; valid: at least dt_s={dt:g} s"
+            f"master CSV {p.name!r} spans {span:g} s; valid: at least dt_s={dt:g} s"
         )
     t_out = dt * np.arange(1, steps + 1)
     theta = np.column_stack([np.interp(t[0] + t_out, t, values[:, j]) for j in (1, 2)])
