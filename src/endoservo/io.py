@@ -212,6 +212,22 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
     return atomic_write(path, lambda p: p.write_bytes(data))
 
 
+def read_bytes(path: str | os.PathLike[str]) -> bytes:
+    """The bytes of the file ``path``; an unreadable file is a clear error, not a traceback.
+
+    Raises
+    ------
+    EndoservoError
+        If the file cannot be read (permissions, I/O error).
+    """
+    from endoservo.errors import EndoservoError
+
+    try:
+        return Path(path).read_bytes()
+    except OSError as exc:
+        raise EndoservoError(f"{path} cannot be read ({exc.strerror or exc})") from None
+
+
 def read_json(
     path: str | os.PathLike[str], what: str | None = None, missing: str | None = None
 ) -> dict[str, Any]:
@@ -241,10 +257,7 @@ def read_json(
     if not p.is_file():
         raise EndoservoError(f"{p} does not exist; {expected}")
     subject = f"the {what} is " if what else ""
-    try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise EndoservoError(f"{p} cannot be read ({exc.strerror or exc})") from None
+    data = read_bytes(p)
     try:
         obj = json.loads(data.decode("utf-8-sig"), object_pairs_hook=_unique_keys)
     except (json.JSONDecodeError, UnicodeDecodeError, _DuplicateKeyError) as exc:

@@ -267,6 +267,36 @@ def test_load_missing_or_corrupt(
         FourNetworkEstimator.load(d)
 
 
+def test_load_names_the_file_for_bad_records_and_unreadable_files(
+    trained: tuple[Database, FourNetworkEstimator, Path],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    d = tmp_path / "est"
+    trained[1].save(d)
+    record = json.loads((d / "estimator.json").read_text())
+    for nets in ([], "theta1", [1, 2]):  # an empty list was an IndexError
+        (d / "estimator.json").write_text(json.dumps({**record, "nets": nets}))
+        with pytest.raises(EndoservoError, match=r"estimator\.json is corrupted: nets=.*valid"):
+            FourNetworkEstimator.load(d)
+    (d / "estimator.json").write_text(json.dumps({**record, "margin": -5.0}))
+    with pytest.raises(EndoservoError, match=r"estimator\.json is corrupted: margin=-5"):
+        FourNetworkEstimator.load(d)
+    (d / "estimator.json").write_text(json.dumps(record))
+    with pytest.raises(EndoservoError, match=r"is a file; valid: a directory"):
+        FourNetworkEstimator.load(d / "estimator.json")
+    real = Path.read_bytes
+
+    def refuse(self: Path) -> bytes:
+        if self.suffix == ".safetensors":
+            raise PermissionError(13, "Permission denied")
+        return real(self)
+
+    monkeypatch.setattr(Path, "read_bytes", refuse)
+    with pytest.raises(EndoservoError, match=r"safetensors cannot be read \(Permission denied\)"):
+        FourNetworkEstimator.load(d)
+
+
 def test_a_directory_mixing_two_saves_is_refused(
     trained: tuple[Database, FourNetworkEstimator, Path],
     tmp_path: Path,

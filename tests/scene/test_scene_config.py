@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -251,3 +252,20 @@ def test_background_errors_are_clear(tmp_path) -> None:
         load_background("kidney")
     with pytest.raises(EndoservoError, match=r"background='Colon' is unknown"):
         procedural_background("Colon")
+    thin = tmp_path / "thin.png"  # decodes, but has no second column to scale
+    cv2.imwrite(str(thin), np.full((5000, 1, 3), 90, np.uint8))
+    with pytest.raises(EndoservoError, match=r"thin.png' is 1x5000 px; valid: at least 2 px"):
+        load_background(thin)
+
+
+def test_an_unreadable_background_file_is_a_clear_error(tmp_path, monkeypatch) -> None:
+    """Permission denied came out of numpy as a traceback."""
+    path = tmp_path / "locked.png"
+    cv2.imwrite(str(path), np.full((8, 8, 3), 90, np.uint8))
+
+    def refuse(self):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(Path, "read_bytes", refuse)
+    with pytest.raises(EndoservoError, match=r"locked.png cannot be read \(Permission denied\)"):
+        load_background(path)

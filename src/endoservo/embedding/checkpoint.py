@@ -34,7 +34,7 @@ from safetensors.torch import save as st_save
 from endoservo import __version__
 from endoservo.embedding.model import SiameseConfig, SiameseNet, architecture_hash
 from endoservo.errors import EndoservoError
-from endoservo.io import read_json, write_bytes_atomic, write_json_atomic
+from endoservo.io import read_bytes, read_json, write_bytes_atomic, write_json_atomic
 
 __all__ = [
     "MODEL_FORMAT",
@@ -104,7 +104,7 @@ def load_tensors(path: Path, sha256: str | None = None) -> dict[str, torch.Tenso
     """
     if not path.is_file():
         raise EndoservoError(f"{path} does not exist; expected a safetensors file")
-    data = path.read_bytes()
+    data = read_bytes(path)
     if sha256 is not None and hashlib.sha256(data).hexdigest() != sha256:
         raise EndoservoError(
             f"{path} is corrupted or does not belong to its JSON file (SHA-256 mismatch); "

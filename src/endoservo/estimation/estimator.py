@@ -77,6 +77,7 @@ from endoservo.embedding import (
 from endoservo.errors import EndoservoError, check_int, check_positive
 from endoservo.io import (
     ensure_output_dir,
+    read_bytes,
     read_format_record,
     write_bytes_atomic,
     write_json_atomic,
@@ -464,6 +465,8 @@ class FourNetworkEstimator:
             If the directory or any file is missing or corrupt.
         """
         directory = Path(path_dir)
+        if directory.exists() and not directory.is_dir():
+            raise EndoservoError(f"estimator directory {directory} is a file; valid: a directory")
         if not directory.is_dir():
             raise EndoservoError(f"estimator directory {directory} does not exist")
         meta = directory / _META
@@ -471,7 +474,16 @@ class FourNetworkEstimator:
             meta, ESTIMATOR_FORMAT, _FORMAT_VERSION, "not a saved estimator"
         )
         try:
-            names = [str(name) for name in record["nets"]]
+            names = record["nets"]
+            if (
+                not isinstance(names, list)
+                or not names
+                or not all(isinstance(n, str) and n for n in names)
+            ):
+                raise EndoservoError(
+                    f"{meta} is corrupted: nets={names!r}; valid: a list of net directory "
+                    "names, θ1's first"
+                )
             # Each net's bytes match its own model.json (checked by load_model); the nets
             # must also be the ones this record was written with (records written before
             # nets_sha256 existed have no list, and their directories were never
@@ -493,22 +505,25 @@ class FourNetworkEstimator:
             feat_path = directory / _FEATURES
             if not feat_path.is_file():
                 raise EndoservoError(f"{feat_path} does not exist")
-            data = feat_path.read_bytes()
+            data = read_bytes(feat_path)
             if hashlib.sha256(data).hexdigest() != record["features_sha256"]:
                 raise EndoservoError(f"{feat_path} is corrupted (SHA-256 mismatch)")
             features = st_load(data)
-            est = cls(
-                nets[0],
-                nets[1:],
-                None,
-                None,
-                theta1_splits=tuple(tuple(s) for s in record["theta1_splits_deg"]),
-                margin=record["margin"],
-                segmentation=SegmentationConfig(**record["segmentation"]),
-                index=record["index"],
-                subgrid=record.get("subgrid", True),  # absent before sub-grid refinement
-                _features=features,
-            )
+            try:  # a bad value in the record: name the file
+                est = cls(
+                    nets[0],
+                    nets[1:],
+                    None,
+                    None,
+                    theta1_splits=tuple(tuple(s) for s in record["theta1_splits_deg"]),
+                    margin=record["margin"],
+                    segmentation=SegmentationConfig(**record["segmentation"]),
+                    index=record["index"],
+                    subgrid=record.get("subgrid", True),  # absent before sub-grid refinement
+                    _features=features,
+                )
+            except EndoservoError as exc:
+                raise EndoservoError(f"{meta} is corrupted: {exc}") from None
             if record["image_size"] != est.image_size:
                 raise EndoservoError(
                     f"{meta} is corrupted: image_size={record['image_size']!r}, but its nets "

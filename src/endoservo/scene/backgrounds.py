@@ -29,6 +29,10 @@ import cv2
 import numpy as np
 
 from endoservo.errors import EndoservoError, check_int
+from endoservo.io import read_bytes
+
+#: Smallest side (px) of a background image file; it is scaled to the frame.
+MIN_BACKGROUND_PX = 2
 
 #: Names of the built-in procedural backgrounds.
 BUILTIN_BACKGROUNDS: tuple[str, ...] = ("colon", "stomach", "larynx")
@@ -319,12 +323,17 @@ def load_image_background(path: str | Path, size: tuple[int, int] = (640, 480)) 
         )
     if not p.is_file():
         raise EndoservoError(f"background file {str(p)!r} is not a file; expected an image file")
-    data = np.fromfile(p, dtype=np.uint8)
+    data = np.frombuffer(read_bytes(p), dtype=np.uint8)
     img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-    if img is None or img.ndim != 3 or img.shape[0] < 2 or img.shape[1] < 2:
+    if img is None or img.ndim != 3:
         raise EndoservoError(
             f"background file {str(p)!r} could not be read as an image (corrupt, empty or "
             "not an image format OpenCV can decode, e.g. PNG or JPEG)"
+        )
+    if min(img.shape[:2]) < MIN_BACKGROUND_PX:
+        raise EndoservoError(
+            f"background file {str(p)!r} is {img.shape[1]}x{img.shape[0]} px; valid: at "
+            f"least {MIN_BACKGROUND_PX} px on each side"
         )
     ih, iw = img.shape[:2]
     scale = max(w / iw, h / ih)
