@@ -148,12 +148,15 @@ def test_evaluate_segmentation_user_background(cache, tmp_path):
         (b"not an image at all", "is not a readable image file"),
         (None, "has 1 channel"),
         ("dir", "is a directory"),
+        ("tiny", r"is 8x6 px; valid: at least 64 px on each side"),  # gave an answer
     ],
 )
 def test_estimate_bad_images(cache, tmp_path, content, match):
     path = tmp_path / "bad.png"
     if content is None:
         cv2.imwrite(str(path), np.zeros((20, 20), np.uint8))
+    elif content == "tiny":
+        cv2.imwrite(str(path), np.full((6, 8, 3), 90, np.uint8))
     elif content == "dir":
         path.mkdir()
     else:
@@ -472,6 +475,7 @@ def test_run_refuses_a_one_joint_profile_before_any_work(tmp_path, monkeypatch):
         (["--out", "FILE/sub"], "--out=.* cannot be created or written to"),
         (["--json", "FILE/x.json"], "the directory of --json=.* is an existing file"),
         (["--profile", "NJ1"], r"the plant profile has n_joints=1; valid: 2"),
+        (["--trajectory", "teleop2"], r"--trajectory='teleop2' is neither sine, teleop nor"),
         (["--loop-config", "SLOW"], r"vision_rate_hz=0.001 is out of range; valid: 0.1 Hz"),
     ],
 )
@@ -509,6 +513,9 @@ def test_experiment_bad_input_fails_before_any_work(tmp_path, extra, match):
         (["estimate", "IMG", "--json", "DIR"], r"--json=.*DIR is a directory; valid: a file"),
         (["render", "--theta1", "10", "--theta2", "0", "--camera", "cad", "--out", "DIR"],
          r"--out=.*DIR is a directory"),
+        (["render", "--theta1", "10", "--theta2", "0", "--out", "X.png", "--mask-out", "X.png"],
+         r"--mask-out='.*X.png' is the --out file"),
+        (["bench", "pose", "--preset", "foo"], r"preset='foo' is unknown"),  # with --model
     ],
 )  # fmt: skip
 def test_other_commands_refuse_bad_input_before_any_work(tmp_path, args, match):
@@ -518,7 +525,8 @@ def test_other_commands_refuse_bad_input_before_any_work(tmp_path, args, match):
         (tmp_path / sub).mkdir()
         cv2.imwrite(str(tmp_path / sub / "t.png"), np.full((48, 64, 3), 120, np.uint8))
     (tmp_path / "DIR").mkdir()
-    args = [str(tmp_path / a) if a in ("A/t.png", "B/t.png", "DIR", "IMG") else a for a in args]
+    args = [str(tmp_path / a) if a in ("A/t.png", "B/t.png", "DIR", "IMG", "X.png") else a
+            for a in args]  # fmt: skip
     if args[0] in ("evaluate", "estimate") or args[:2] == ["bench", "pose"]:
         if "segmentation" not in args:
             args += ["--model", str(tmp_path / "no-model")]
@@ -544,3 +552,12 @@ def test_run_refuses_an_out_it_could_not_rename(tmp_path, monkeypatch):
     monkeypatch.setattr(runmod, "staging_dir", read_only)
     with pytest.raises(EndoservoError, match=r"its parent .*runs is not writable"):
         runmod.check_run_out(out)
+
+
+def test_bend_labels_in_file_names_keep_distinct_bends_apart():
+    """experiment --sheath-deg 0.4 wrote timeseries_none_000.csv, over --sheath-deg 0's."""
+    from endoservo.cli._common import bend_label
+
+    assert [bend_label(b) for b in (0.0, 90.0, 360.0)] == ["000", "090", "360"]
+    labels = {bend_label(b) for b in (0.0, 0.4, 359.6, 360.0, 90.25)}
+    assert len(labels) == 5 and bend_label(90.5) == "090.5"

@@ -28,6 +28,14 @@ LoopConfigOpt = Annotated[
 ]
 
 
+def bend_label(bend_deg: float) -> str:
+    """A bend in file names: whole degrees as ``090``, others with their decimals
+    (``090.5``), so that distinct bends never share a file."""
+    if float(bend_deg).is_integer():
+        return f"{bend_deg:03.0f}"
+    return f"{bend_deg:05.6g}"
+
+
 #: Joints of every closed loop the commands run (θ1, θ2).
 LOOP_JOINTS = 2
 

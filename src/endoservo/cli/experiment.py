@@ -7,12 +7,13 @@ from typing import Annotated
 
 import typer
 
-from endoservo.errors import check_choice
+from endoservo.errors import EndoservoError, check_choice
 from endoservo.io import ensure_output_dir
 from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile
 
 from ._common import (
     LoopConfigOpt,
+    bend_label,
     check_json_path,
     console,
     loop_config,
@@ -79,6 +80,11 @@ def experiment(
     from .run import _write_csv
 
     check_choice("compensator", compensator, COMPENSATORS)
+    if trajectory not in ("sine", "teleop") and not Path(trajectory).is_file():
+        raise EndoservoError(
+            f"--trajectory={trajectory!r} is neither sine, teleop nor an existing file; "
+            "valid: sine, teleop, or the path of a CSV t_s,theta1_deg,theta2_deg"
+        )
     check_sheath_bend_deg(sheath_deg, "sheath_deg")
     prof = load_profile(profile)
     base = loop_config(loop_config_path, prof.plant.n_joints, prof.plant.dt_s)
@@ -121,7 +127,7 @@ def experiment(
             ],
         )
     )
-    csv = out / f"timeseries_{compensator}_{sheath_deg:03.0f}.csv"
+    csv = out / f"timeseries_{compensator}_{bend_label(sheath_deg)}.csv"
     cols = res.columns()
     for j in range(res.motor_deg.shape[1]):
         cols[f"motor{j + 1}a_deg"] = res.motor_deg[:, j, 0]
@@ -132,7 +138,7 @@ def experiment(
         {(float(sheath_deg), compensator): res},
         [sheath_deg],
         loop_traj,
-        out / f"loop_{compensator}_{sheath_deg:03.0f}.png",
+        out / f"loop_{compensator}_{bend_label(sheath_deg)}.png",
         [compensator],
     )
     console.print(f"wrote {csv} and {fig}")

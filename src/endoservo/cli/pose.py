@@ -50,6 +50,7 @@ def load_estimator(model: Path | None, preset: str, subgrid: bool = True):
     from endoservo.parallel import jobs_from_env
 
     jobs_from_env()  # a bad $ENDOSERVO_JOBS fails before the model is loaded or trained
+    get_preset(preset)  # a bad --preset is an error even when --model makes it unused
     if model is not None:
         est = FourNetworkEstimator.load(model)
         console.print(f"model: {model}")
@@ -85,6 +86,11 @@ def dataset_build(preset: PresetOpt = "default") -> None:
     )
 
 
+#: Smallest side (px) of an image given to ``estimate``: the segmentation's filters are
+#: sized for a whole endoscope frame, and a 1x1 image gave an answer.
+MIN_IMAGE_PX = 64
+
+
 def read_image(path: Path) -> np.ndarray:
     """Read an RGB image file, with a clear error for anything else."""
     import cv2
@@ -108,6 +114,11 @@ def read_image(path: Path) -> np.ndarray:
         )
     if img.dtype != np.uint8:
         raise EndoservoError(f"image {str(path)!r} has dtype {img.dtype}; valid: 8-bit")
+    if min(img.shape[:2]) < MIN_IMAGE_PX:
+        raise EndoservoError(
+            f"image {str(path)!r} is {img.shape[1]}x{img.shape[0]} px; valid: at least "
+            f"{MIN_IMAGE_PX} px on each side (a whole endoscope frame, e.g. 640x480)"
+        )
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB if channels == 3 else cv2.COLOR_BGRA2RGB)
 
 

@@ -103,6 +103,10 @@ def render(
     out_suffix = _check_out(out, "--out")
     if mask_out is not None:
         _check_out(mask_out, "--mask-out")
+        if mask_out.resolve() == out.resolve():
+            raise EndoservoError(
+                f"--mask-out={str(mask_out)!r} is the --out file; valid: another path"
+            )
     if camera == "cad":
         if mask_out is not None:
             raise EndoservoError("--mask-out applies to --camera endoscope only")
