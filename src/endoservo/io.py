@@ -260,7 +260,7 @@ def read_json(
     data = read_bytes(p)
     try:
         obj = json.loads(data.decode("utf-8-sig"), object_pairs_hook=_unique_keys)
-    except (json.JSONDecodeError, UnicodeDecodeError, _DuplicateKeyError) as exc:
+    except (ValueError, RecursionError) as exc:  # decoding, a repeated key, deep nesting
         raise EndoservoError(f"{p} is corrupted: {subject}not valid JSON ({exc})") from None
     if not isinstance(obj, dict):
         raise EndoservoError(f"{p} is corrupted: {subject}not a JSON object")

@@ -183,6 +183,81 @@ def test_fit_refuses_an_output_directory_before_fitting(tmp_path):
                             "--no-bouc-wen"], catch_exceptions=False)  # fmt: skip
 
 
+def plain_csv(tmp_path, name: str = "rec.csv") -> str:
+    """A valid recording, cheap to write (no simulation)."""
+    rows = "".join(f"{0.025 * i:.3f},{10.0 * np.sin(i / 5):.4f},0\n" for i in range(40))
+    path = tmp_path / name
+    path.write_text("t_s,desired_deg,measured_deg\n" + rows)
+    return str(path)
+
+
+def test_loop_checks_every_bend_before_the_first_plot(tmp_path):
+    with pytest.raises(EndoservoError, match=r"--bend-deg=800\.0 deg is out of range"):
+        runner.invoke(app, ["plant", "loop", "--bend-deg", "0", "--bend-deg", "90", "--bend-deg",
+                            "800", "--out", str(tmp_path / "plots")],
+                      catch_exceptions=False)  # fmt: skip
+    assert not list(tmp_path.rglob("*.png"))
+
+
+def test_loop_loads_every_recording_before_the_first_plot(tmp_path):
+    good = plain_csv(tmp_path)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("t_s,desired_deg,measured_deg\n0,1,1\n")
+    with pytest.raises(EndoservoError, match=r"'bad\.csv' has 1 distinct samples"):
+        runner.invoke(app, ["plant", "loop", "--bend-deg", "0", "--bend-deg", "90", "--recording",
+                            good, "--recording", str(bad), "--out", str(tmp_path / "plots")],
+                      catch_exceptions=False)  # fmt: skip
+    assert not list(tmp_path.rglob("*.png"))
+
+
+@pytest.mark.parametrize("command", ["sweep", "predict", "fit"])
+def test_every_bend_is_checked_under_its_option_name(tmp_path, command):
+    recs = [plain_csv(tmp_path, "a.csv"), plain_csv(tmp_path, "b.csv")]
+    args = {"sweep": [], "predict": recs, "fit": [*recs, "--out", str(tmp_path / "p.json")]}
+    with pytest.raises(EndoservoError, match=r"^--bend-deg=800\.0 deg is out of range"):
+        runner.invoke(app, ["plant", command, *args[command], "--bend-deg", "0", "--bend-deg",
+                            "800"], catch_exceptions=False)  # fmt: skip
+    assert not (tmp_path / "p.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "match"),
+    [
+        (["predict", "{rec}", "--bend-deg", "90", "--json", "{rec}"],
+         r"--json='.*rec\.csv' is the recording '.*rec\.csv': writing it would overwrite"),
+        (["fit", "{rec}", "--bend-deg", "90", "--out", "{rec}"],
+         r"--out='.*rec\.csv' is the recording"),
+        (["fit", "{rec}", "--bend-deg", "90", "--out", "{dir}/./rec.csv"],
+         r"--out='.*rec\.csv' is the recording"),
+        (["fit", "{rec}", "--bend-deg", "90", "--out", "{dir}/p.json", "--json", "{dir}/p.json"],
+         r"--json='.*p\.json' is the --out '.*p\.json'"),
+        (["predict", "{rec}", "--bend-deg", "90", "--profile", "{dir}/p.json", "--json",
+          "{dir}/p.json"], r"--json='.*p\.json' is the --profile"),
+        (["sweep", "--profile", "{dir}/p.json", "--json", "{dir}/p.json"],
+         r"--json='.*p\.json' is the --profile"),
+        (["loop", "--bend-deg", "0", "--recording", "{dir}/loop_bend_000.png", "--out", "{dir}"],
+         r"the plot loop_bend_000\.png in --out='.*loop_bend_000\.png' is the recording"),
+    ],
+)  # fmt: skip
+def test_an_output_that_is_an_input_is_refused_before_any_work(tmp_path, args, match):
+    rec = plain_csv(tmp_path)
+    plain_csv(tmp_path, "loop_bend_000.png")  # a recording with a plot's name
+    save_profile(tmp_path / "p.json", load_profile("paper"))
+    before = {p: p.read_bytes() for p in tmp_path.iterdir()}
+    argv = [a.format(rec=rec, dir=tmp_path) for a in args]
+    with pytest.raises(EndoservoError, match=match):
+        runner.invoke(app, ["plant", *argv], catch_exceptions=False)
+    assert {p: p.read_bytes() for p in tmp_path.iterdir()} == before
+
+
+def test_fit_sizes_are_checked_under_their_option_names(tmp_path):
+    rec = plain_csv(tmp_path)
+    with pytest.raises(EndoservoError, match=r"--global-samples=100000000000 is out of range"):
+        runner.invoke(app, ["plant", "fit", rec, "--bend-deg", "0", "--global-samples",
+                            "100000000000", "--out", str(tmp_path / "p.json")],
+                      catch_exceptions=False)  # fmt: skip
+
+
 def test_bench_plant_json_keys(tmp_path):
     out = tmp_path / "b.json"
     invoke("bench", "plant", "--repeats", "3", "--json", str(out))
@@ -201,7 +276,7 @@ def test_bench_plant_json_keys(tmp_path):
     ("args", "match"),
     [
         (["plant", "sweep", "--profile", "nope"], "profile='nope' is unknown"),
-        (["plant", "sweep", "--bend-deg", "-20"], "sheath_bend_deg=-20.0 deg is out of range"),
+        (["plant", "sweep", "--bend-deg", "-20"], "--bend-deg=-20.0 deg is out of range"),
     ],
 )
 def test_user_errors_are_one_line_not_tracebacks(args, match):

@@ -1,6 +1,7 @@
 """Identification recovers known parameters; Bouc–Wen against its small-signal closed form."""
 
 import dataclasses
+import warnings
 
 import numpy as np
 import pytest
@@ -83,6 +84,8 @@ def test_fit_input_errors():
         fit_physics([rec], [0.0], max_evaluations=0)
     with pytest.raises(EndoservoError, match="max_evaluations=0 is out of range"):
         fit_bouc_wen(rec, 0.0, max_evaluations=0)
+    with pytest.raises(EndoservoError, match="max_evaluations=10001 is out of range"):
+        fit_bouc_wen(rec, 0.0, max_evaluations=10001)
     with pytest.raises(EndoservoError, match=r"dt_s=0\.0 s is out of range"):
         fit_bouc_wen(rec, 0.0, dt_s=0.0)
     with pytest.raises(EndoservoError, match="one bend per recording"):
@@ -90,6 +93,38 @@ def test_fit_input_errors():
     short = Recording("short", 1e-5 * np.arange(10.0), np.zeros(10), np.zeros(10))
     with pytest.raises(EndoservoError, match=r"'short' spans 9e-05 s; valid: at least one plant"):
         simulate_recording(PlantConfig(n_joints=1), short, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "valid"),
+    [
+        # 1e11 Sobol points: SciPy allocated them all at once (4 TiB)
+        ("global_samples", 100_000_000_000, "0 to 4096"),
+        ("global_samples", 4097, "0 to 4096"),
+        ("local_starts", 65, "1 to 64"),
+        ("max_evaluations", 10001, "1 to 10000"),
+        ("seed", -1, ">= 0"),
+    ],
+)
+def test_fit_sizes_have_an_upper_bound(name, value, valid):
+    rec = Recording("r", 0.01 * np.arange(10.0), np.zeros(10), np.zeros(10))  # short: fast
+    kwargs = {"global_samples": 0, "local_starts": 1, "max_evaluations": 1, name: value}
+    match = rf"{name}={value} is out of range; valid: an integer {valid}"
+    with pytest.raises(EndoservoError, match=match):
+        fit_physics([rec], [0.0], **kwargs)
+
+
+def test_a_global_search_of_any_size_warns_nothing():
+    """SciPy warns that Sobol's balance needs a power of 2; the docstring says so instead."""
+    t = 0.025 * np.arange(40)
+    rec = Recording("r", t, 20.0 * np.sin(t), np.zeros_like(t))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        result = fit_physics(
+            [rec], [0.0], parameters=("friction_coefficient",), global_samples=3,
+            local_starts=1, max_evaluations=1,
+        )  # fmt: skip
+    assert result.evaluations >= 3
 
 
 def test_bouc_wen_small_signal_gain():

@@ -10,7 +10,12 @@ import pytest
 from endoservo.errors import EndoservoError
 from endoservo.plant.config import PlantConfig, TendonSheathParams, plant_config_from_dict
 from endoservo.plant.profiles import load_profile
-from endoservo.plant.recordings import load_recording
+from endoservo.plant.recordings import (
+    MAX_DURATION_S,
+    Recording,
+    load_recording,
+    resample_command,
+)
 from endoservo.plant.tsm import TendonSheathPlant
 
 
@@ -122,13 +127,51 @@ def test_recording_minimal_format_and_dedup(tmp_path):
         ("t_s,desired_deg,measured_deg\n0,1,1\n", r"valid: at least 10"),
         (
             "t_s,desired_deg,measured_deg\n" + GOOD_ROWS.replace("11.0,", "120.0,"),
-            r"desired_deg reaches 120",
+            r"'rec.csv', line 13: desired_deg reaches 120; valid: -90 to 90 deg",
+        ),
+        # a measured angle no joint reaches (it made `plant predict` write an infinite RMSE)
+        (
+            "t_s,desired_deg,measured_deg\n" + GOOD_ROWS.replace(",5.50", ",1e300"),
+            r"'rec.csv', line 13: measured_deg reaches 1e\+300; valid: -180 to 180 deg",
+        ),
+        (
+            "t_s,desired_deg,measured_deg\n" + GOOD_ROWS.replace(",5.50", ",-181"),
+            r"line 13: measured_deg reaches -181",
+        ),
+        ("t_s,desired_deg,measured_deg\n0,1,1\n1,1,1e999\n",
+         r"line 3: NaN or infinity in column 'measured_deg'"),
+        # 1e6 s would be resampled into 1e9 plant steps (tens of GiB)
+        (
+            "t_s,desired_deg,measured_deg\n" + GOOD_ROWS + "5000,1,1\n",
+            r"'rec.csv' spans 5000 s \(t_s 0 to 5000\); valid: at most 3600 s \(1 h\)",
         ),
     ],
 )  # fmt: skip
 def test_malformed_recordings_rejected(tmp_path, text, match):
     with pytest.raises(EndoservoError, match=match):
         load_recording(write(tmp_path, text))
+
+
+def test_recording_with_a_byte_order_mark_and_crlf_accepted(tmp_path):
+    text = "\ufefft_s,desired_deg,measured_deg\r\n" + GOOD_ROWS.replace("\n", "\r\n")
+    path = tmp_path / "bom.csv"
+    path.write_bytes(text.encode("utf-8"))
+    rec = load_recording(path)
+    np.testing.assert_allclose(rec.desired_deg, np.arange(12.0))
+    np.testing.assert_allclose(rec.measured_deg, 0.5 * np.arange(12))
+
+
+def test_a_recording_at_the_duration_limit_is_accepted(tmp_path):
+    rows = GOOD_ROWS + f"{MAX_DURATION_S:g},1,1\n"
+    rec = load_recording(write(tmp_path, "t_s,desired_deg,measured_deg\n" + rows))
+    assert rec.duration_s == MAX_DURATION_S
+
+
+def test_resampling_refuses_a_recording_built_in_code_that_is_too_long():
+    t = np.linspace(0.0, 5000.0, 10)
+    rec = Recording("long", t, np.zeros(10), np.zeros(10))
+    with pytest.raises(EndoservoError, match=r"'long' spans 5000 s; valid: at most 3600 s"):
+        resample_command(rec, 0.001)
 
 
 def test_missing_recording_rejected(tmp_path):

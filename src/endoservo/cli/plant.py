@@ -8,15 +8,37 @@ from typing import Annotated
 import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from endoservo.errors import EndoservoError
+from endoservo.errors import EndoservoError, check_int
 from endoservo.experiments.metrics import hysteresis_size_deg
 from endoservo.experiments.plant_sweep import run_open_loop, sweep
 from endoservo.io import ensure_output_dir
-from endoservo.plant.fit import evaluate_physics, fit_bouc_wen, fit_physics, tendon_params_summary
-from endoservo.plant.profiles import DEFAULT_PROFILE, Profile, load_profile, save_profile
+from endoservo.plant.config import check_sheath_bend_deg
+from endoservo.plant.fit import (
+    MAX_EVALUATIONS,
+    MAX_GLOBAL_SAMPLES,
+    MAX_LOCAL_STARTS,
+    evaluate_physics,
+    fit_bouc_wen,
+    fit_physics,
+    tendon_params_summary,
+)
+from endoservo.plant.profiles import (
+    BUILTIN_PROFILES,
+    DEFAULT_PROFILE,
+    Profile,
+    load_profile,
+    save_profile,
+)
 from endoservo.plant.recordings import Recording, load_recording
 
-from ._common import check_json_path, check_output_file, console, maybe_write_json, rows_table
+from ._common import (
+    bend_label,
+    check_json_path,
+    check_output_file,
+    console,
+    maybe_write_json,
+    rows_table,
+)
 
 app = typer.Typer(help="The tendon-sheath plant: sweeps, fitting to recordings, loop plots.")
 
@@ -91,6 +113,51 @@ def _fit_row(rec: Recording, bend: float, simulated, rmse: float, model: str) ->
     }
 
 
+def _check_bends(bends: list[float]) -> list[float]:
+    """Every ``--bend-deg``, checked before any work: a bad third bend must be refused
+    before the first two are simulated (and their plots written)."""
+    return [check_sheath_bend_deg(b, "--bend-deg") for b in bends]
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether two paths name one file: the same resolved path, or one file by two links."""
+    try:
+        return a.resolve() == b.resolve() or (a.is_file() and b.is_file() and a.samefile(b))
+    except OSError:
+        return False
+
+
+def _refuse_overwriting_inputs(
+    inputs: list[tuple[str, Path]], outputs: list[tuple[str, Path | None]]
+) -> None:
+    """Refuse, before any work, an output path that is an input or another output.
+
+    Parameters
+    ----------
+    inputs
+        ``(what, path)`` of every input file: ``("recording", path)``, ``("--profile", path)``.
+    outputs
+        ``(option, path)`` of every output file the command writes (``None``: not written).
+    """
+    given = [(option, path) for option, path in outputs if path is not None]
+    for i, (option, path) in enumerate(given):
+        for what, other in [*inputs, *given[:i]]:
+            if _same_file(path, other):
+                raise EndoservoError(
+                    f"{option}={str(path)!r} is the {what} {str(other)!r}: writing it would "
+                    "overwrite that input; valid: another path"
+                )
+
+
+def _profile_inputs(profile: str) -> list[tuple[str, Path]]:
+    """``--profile`` as an input file, when it names a file rather than a built-in."""
+    return [] if profile in BUILTIN_PROFILES else [("--profile", Path(profile))]
+
+
+def _recording_inputs(recordings: list[Path] | None) -> list[tuple[str, Path]]:
+    return [("recording", Path(p)) for p in recordings or []]
+
+
 @app.command("sweep")
 def sweep_cmd(
     profile: ProfileOpt = DEFAULT_PROFILE,
@@ -98,8 +165,9 @@ def sweep_cmd(
     json_path: JsonOpt = None,
 ) -> None:
     """Hysteresis size and RMSE per joint and bend, open loop, on the reference sine."""
+    _refuse_overwriting_inputs(_profile_inputs(profile), [("--json", json_path)])
+    bends = _check_bends(bend_deg or PAPER_BENDS_DEG)
     prof = load_profile(profile)
-    bends = bend_deg or PAPER_BENDS_DEG
     rows = sweep(prof.plant, bends)
     console.print(rows_table(f"open-loop sweep, profile {prof.name!r}", rows, SWEEP_COLUMNS))
     maybe_write_json(json_path, rows)
@@ -116,15 +184,14 @@ def _load_all(
             f"{len(recordings)} recording(s) but {len(bends)} --bend-deg value(s); "
             "valid: one --bend-deg per recording, in the same order"
         )
+    bends = _check_bends(bends)
     return [load_recording(p) for p in recordings], bends
 
 
 def loop_plot_name(bend_deg: float) -> str:
-    """File name of the loop plot of one bend: whole degrees as ``loop_bend_090.png``,
-    others with their decimals (``loop_bend_090.5.png``), so distinct bends never share."""
-    if float(bend_deg).is_integer():
-        return f"loop_bend_{bend_deg:03.0f}.png"
-    return f"loop_bend_{bend_deg:05.6g}.png"
+    """File name of the loop plot of one bend: ``loop_bend_090.png``, ``loop_bend_090.5.png``
+    (:func:`~endoservo.cli._common.bend_label`), so distinct bends never share."""
+    return f"loop_bend_{bend_label(bend_deg)}.png"
 
 
 @app.command("fit")
@@ -147,6 +214,14 @@ def fit_cmd(
 ) -> None:
     """Identify one shared physics parameter set (only the bend differs) from recordings."""
     check_output_file(out, "--out")  # before the fit, not after it
+    _refuse_overwriting_inputs(
+        [*_recording_inputs(recordings), *_profile_inputs(profile)],
+        [("--out", out), ("--json", json_path)],
+    )
+    # --out may be the --profile: the base is read before the fitted profile is written
+    check_int("--global-samples", global_samples, 0, MAX_GLOBAL_SAMPLES)
+    check_int("--local-starts", local_starts, 1, MAX_LOCAL_STARTS)
+    check_int("--max-evaluations", max_evaluations, 1, MAX_EVALUATIONS)
     recs, bends = _load_all(recordings, bend_deg)
     base = load_profile(profile)
     with Progress(TextColumn("[bold]fitting[/]"), BarColumn(), TextColumn("{task.completed} sims"),
@@ -195,6 +270,9 @@ def predict_cmd(
     json_path: JsonOpt = None,
 ) -> None:
     """Simulate each recording's desired signal at its bend and compare with its measurement."""
+    _refuse_overwriting_inputs(
+        [*_recording_inputs(recordings), *_profile_inputs(profile)], [("--json", json_path)]
+    )
     recs, bends = _load_all(recordings, bend_deg)
     prof = load_profile(profile)
     fits = evaluate_physics(prof.plant, recs, bends)
@@ -217,23 +295,27 @@ def loop_cmd(
     """Save hysteresis-loop plots (desired against actual), one per bend."""
     from endoservo.plots.loops import plot_open_loop
 
-    prof = load_profile(profile)
-    ensure_output_dir(out)
-    bends = bend_deg or PAPER_BENDS_DEG
+    # every check, and every recording, before the first plot
+    bends = _check_bends(bend_deg or PAPER_BENDS_DEG)
     names = [loop_plot_name(b) for b in bends]
     if len(set(names)) != len(names):
         raise EndoservoError(
             f"--bend-deg {', '.join(f'{b:g}' for b in bends)} name the same plot twice; "
             "valid: distinct bends"
         )
+    if recording and len(recording) != len(bends):
+        raise EndoservoError(
+            f"{len(recording)} --recording value(s) for {len(bends)} bend(s); valid: one per bend"
+        )
+    _refuse_overwriting_inputs(
+        [*_recording_inputs(recording), *_profile_inputs(profile)],
+        [(f"the plot {name} in --out", out / name) for name in names],
+    )
+    prof = load_profile(profile)
     recs: list[Recording | None] = [None] * len(bends)
     if recording:
-        if len(recording) != len(bends):
-            raise EndoservoError(
-                f"{len(recording)} --recording value(s) for {len(bends)} bend(s); "
-                "valid: one per bend"
-            )
         recs = [load_recording(p) for p in recording]
+    ensure_output_dir(out)
     for bend, rec in zip(bends, recs, strict=True):
         run = run_open_loop(prof.plant, bend)
         sim_rec = None

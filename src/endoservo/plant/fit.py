@@ -15,6 +15,7 @@ at the base config's value, as are the geometry and the motors.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -40,6 +41,14 @@ PHYSICS_BOUNDS: dict[str, tuple[float, float]] = {
     "joint_damping_nmms_per_rad": (1e-4, 10.0),
     "sheath_damping_ns_per_mm": (1e-3, 100.0),
 }
+
+#: Upper bounds of the search's sizes: each global sample and each least-squares
+#: evaluation simulates every recording (seconds each), so larger values only make a
+#: run that never ends, and a huge ``global_samples`` would make SciPy allocate the whole
+#: Sobol sequence at once.
+MAX_GLOBAL_SAMPLES = 4096
+MAX_LOCAL_STARTS = 64
+MAX_EVALUATIONS = 10000
 
 
 @dataclass(frozen=True)
@@ -148,13 +157,16 @@ def fit_physics(
     parameters
         Which :class:`TendonSheathParams` fields to fit (keys of :data:`PHYSICS_BOUNDS`).
     global_samples
-        Sobol points of the global search (0 to skip it).
+        Sobol points of the global search, 0 (to skip it) to :data:`MAX_GLOBAL_SAMPLES`.
+        A power of 2 keeps the Sobol sequence's balance properties; any other count is
+        taken too, as the sequence's first points.
     local_starts
-        Least-squares runs, from the best global points (the base is always one).
+        Least-squares runs, from the best global points (the base is always one), 1 to
+        :data:`MAX_LOCAL_STARTS`.
     max_evaluations
-        Evaluations per least-squares run (SciPy's ``max_nfev``): these do not count the
-        finite-difference Jacobian, so a run may simulate up to (1 + len(parameters))
-        times as often.
+        Evaluations per least-squares run (SciPy's ``max_nfev``), 1 to
+        :data:`MAX_EVALUATIONS`: these do not count the finite-difference Jacobian, so a
+        run may simulate up to (1 + len(parameters)) times as often.
     seed
         Seed of the Sobol sequence.
     progress
@@ -171,9 +183,10 @@ def fit_physics(
             f"parameters={list(parameters)!r} invalid; valid: a non-empty subset of "
             f"{list(PHYSICS_BOUNDS)}"
         )
-    check_int("global_samples", global_samples, 0)
-    check_int("local_starts", local_starts, 1)
-    check_int("max_evaluations", max_evaluations, 1)
+    check_int("global_samples", global_samples, 0, MAX_GLOBAL_SAMPLES)
+    check_int("local_starts", local_starts, 1, MAX_LOCAL_STARTS)
+    check_int("max_evaluations", max_evaluations, 1, MAX_EVALUATIONS)
+    check_int("seed", seed, 0)
     names = list(parameters)
     lo = np.log([PHYSICS_BOUNDS[p][0] for p in names])
     hi = np.log([PHYSICS_BOUNDS[p][1] for p in names])
@@ -201,7 +214,10 @@ def fit_physics(
     x_base = np.clip(np.log(values), lo, hi)
     starts = [x_base]
     if global_samples > 0:
-        pts = lo + qmc.Sobol(len(names), seed=seed).random(global_samples) * (hi - lo)
+        with warnings.catch_warnings():  # a count that is not a power of 2 is documented
+            warnings.filterwarnings("ignore", "The balance properties of Sobol", UserWarning)
+            unit = qmc.Sobol(len(names), seed=seed).random(global_samples)
+        pts = lo + unit * (hi - lo)
         costs = [float(np.sum(residual(x) ** 2)) for x in pts]
         starts += [pts[i] for i in np.argsort(costs)[: max(local_starts - 1, 0)]]
     best_x, best_cost = x_base, np.inf
@@ -227,9 +243,23 @@ def fit_bouc_wen(
 
     Starts from ``initial`` (default: the authors' parameters) and from a backlash-like
     guess, and keeps the better least-squares solution.
+
+    Parameters
+    ----------
+    recording
+        The recording to fit.
+    bend_deg
+        The sheath bend it was recorded at, deg (kept in the result only).
+    initial
+        The first starting point.
+    max_evaluations
+        Evaluations per least-squares run (SciPy's ``max_nfev``), 1 to
+        :data:`MAX_EVALUATIONS`.
+    dt_s
+        Time step the command is resampled at, s.
     """
     check_sheath_bend_deg(bend_deg, "bend_deg")
-    check_int("max_evaluations", max_evaluations, 1)
+    check_int("max_evaluations", max_evaluations, 1, MAX_EVALUATIONS)
     check_range("dt_s", dt_s, 1e-5, 0.1, " s")
     t, cmd = resample_command(recording, dt_s)
     lo = np.array([1e-4, -10.0, -10.0, 1.0, 0.0, 0.0])

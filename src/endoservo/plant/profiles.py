@@ -16,18 +16,19 @@ Anywhere a profile name is accepted, a path to a profile JSON file is accepted t
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 from endoservo.errors import EndoservoError
-from endoservo.io import write_json_atomic
+from endoservo.io import read_json, write_json_atomic
 from endoservo.plant.config import PlantConfig, config_to_dict, plant_config_from_dict
 
 BUILTIN_PROFILES = ("paper", "recorded")
 DEFAULT_PROFILE = "paper"
+#: The keys a profile JSON file may hold at its top level.
+PROFILE_KEYS = ("name", "description", "plant", "fit")
 
 
 @dataclass(frozen=True)
@@ -56,10 +57,15 @@ def _builtin_path(name: str) -> Path:
 def load_profile(name_or_path: str | Path) -> Profile:
     """Load a built-in profile by name, or a profile JSON file by path.
 
+    The file is UTF-8 (a byte-order mark is accepted) and holds one JSON object whose
+    keys are among :data:`PROFILE_KEYS`; only ``plant`` is required.
+
     Raises
     ------
     EndoservoError
-        For an unknown name, a missing file, invalid JSON or an invalid config.
+        For an unknown name, a path that is missing, a directory or unreadable, invalid
+        JSON (a duplicate key included), an unknown key or an invalid config. Every message
+        about a file names it.
     """
     text = str(name_or_path)
     if text in BUILTIN_PROFILES:
@@ -71,23 +77,36 @@ def load_profile(name_or_path: str | Path) -> Profile:
                 f"profile={text!r} is unknown; valid: {', '.join(BUILTIN_PROFILES)} "
                 "or the path of a profile JSON file"
             )
-    if not path.is_file():
-        raise EndoservoError(f"profile file {str(path)!r} does not exist")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise EndoservoError(f"profile file {str(path)!r} is not valid JSON: {exc}") from None
-    if not isinstance(data, dict) or "plant" not in data:
-        raise EndoservoError(f"profile file {str(path)!r} has no 'plant' section")
+    where = f"profile file {str(path)!r}"
+    data = read_json(path, "profile", "expected the path of a profile JSON file")
+    if "plant" not in data:
+        raise EndoservoError(f"{where} has no 'plant' section")
+    unknown = sorted(set(data) - set(PROFILE_KEYS))
+    if unknown:
+        raise EndoservoError(
+            f"{where} has unknown key(s) {unknown}; valid: {', '.join(PROFILE_KEYS)}"
+        )
+    for key in ("name", "description"):
+        if key in data and not isinstance(data[key], str):
+            raise EndoservoError(
+                f"{where}: {key!r} is a {type(data[key]).__name__}; valid: a JSON string"
+            )
     fit = data.get("fit", {})
     if not isinstance(fit, dict):
+        raise EndoservoError(f"{where}: 'fit' is a {type(fit).__name__}; valid: a JSON object")
+    try:
+        plant = plant_config_from_dict(data["plant"])
+    except EndoservoError as exc:
+        raise EndoservoError(f"{where}: {exc}") from None
+    except (TypeError, OverflowError) as exc:  # a value no validator names (a huge integer)
         raise EndoservoError(
-            f"profile file {str(path)!r}: 'fit' is a {type(fit).__name__}; valid: a JSON object"
-        )
+            f"{where}: its 'plant' section is invalid ({exc}); valid: the fields of a "
+            "PlantConfig, with finite numbers"
+        ) from None
     return Profile(
-        name=str(data.get("name", path.stem)),
-        description=str(data.get("description", "")),
-        plant=plant_config_from_dict(data["plant"]),
+        name=data.get("name", path.stem),
+        description=data.get("description", ""),
+        plant=plant,
         fit=dict(fit),
     )
 

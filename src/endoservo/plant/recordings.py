@@ -7,6 +7,8 @@ Two CSV layouts are accepted, both with one header line:
   sample several times: rows with a repeated ``t_s`` are dropped (the first is kept);
 * any CSV whose header holds at least ``t_s,desired_deg,measured_deg``.
 
+The file is UTF-8, with or without a byte-order mark, and with either line ending.
+
 A recording is one joint (1-DOF): the desired angle went through ideal kinematics with no
 compensation, and the measured angle is the joint encoder's.
 """
@@ -27,6 +29,14 @@ FloatArray = NDArray[np.float64]
 REQUIRED_COLUMNS = ("t_s", "desired_deg", "measured_deg")
 #: A recording shorter than this many distinct samples cannot be fitted.
 MIN_SAMPLES = 10
+#: The longest time span a recording may cover (1 h), s: it is resampled at the plant's
+#: rate (3.6 million steps at 1 kHz), and a bench run is minutes long.
+MAX_DURATION_S = 3600.0
+#: The largest commanded angle's magnitude, deg (the joint's range).
+MAX_DESIRED_DEG = 90.0
+#: The largest plausible measured angle's magnitude, deg: beyond it the encoder's reading
+#: is a logging error, not a joint angle.
+MAX_MEASURED_DEG = 180.0
 
 
 @dataclass(frozen=True)
@@ -63,14 +73,17 @@ def load_recording(path: str | Path) -> Recording:
     ------
     EndoservoError
         If the file is missing or unreadable, lacks a required column, holds a value that
-        is not a finite number, has time going backwards, is too short, or commands an
-        angle beyond ±90°. The message names the file, its line or column, and what is valid.
+        is not a finite number, has time going backwards, has fewer than
+        :data:`MIN_SAMPLES` samples or spans more than :data:`MAX_DURATION_S`, commands an
+        angle beyond ±:data:`MAX_DESIRED_DEG` or measures one beyond
+        ±:data:`MAX_MEASURED_DEG`. The message names the file, its line or column, and
+        what is valid.
     """
     p = Path(path)
     if not p.is_file():
         raise EndoservoError(f"recording {str(p)!r} does not exist or is not a file")
     try:
-        with p.open(newline="", encoding="utf-8") as fh:
+        with p.open(newline="", encoding="utf-8-sig") as fh:  # a BOM is not part of 't_s'
             reader = csv.reader(fh)
             header = [h.strip() for h in next(reader, [])]
             rows = list(reader)
@@ -101,9 +114,10 @@ def load_recording(path: str | Path) -> Recording:
                 ) from None
     values, lines = values[~blank], lines[~blank]
     if not np.all(np.isfinite(values)):
-        bad = int(lines[np.argwhere(~np.isfinite(values))[0, 0]])
+        r, j = np.argwhere(~np.isfinite(values))[0]
         raise EndoservoError(
-            f"recording {p.name!r}, line {bad}: NaN or infinity; values must be finite"
+            f"recording {p.name!r}, line {int(lines[r])}: NaN or infinity in column "
+            f"{REQUIRED_COLUMNS[j]!r}; values must be finite"
         )
     t = values[:, 0]
     keep = np.concatenate([[True], np.diff(t) != 0.0])
@@ -118,11 +132,20 @@ def load_recording(path: str | Path) -> Recording:
         raise EndoservoError(
             f"recording {p.name!r} has {len(t)} distinct samples; valid: at least {MIN_SAMPLES}"
         )
-    if np.any(np.abs(values[:, 1]) > 90.0):
+    span_s = float(t[-1] - t[0])
+    if span_s > MAX_DURATION_S:
         raise EndoservoError(
-            f"recording {p.name!r}: desired_deg reaches {np.max(np.abs(values[:, 1])):g}; "
-            "valid: -90 to 90 deg"
+            f"recording {p.name!r} spans {span_s:g} s (t_s {t[0]:g} to {t[-1]:g}); valid: at "
+            f"most {MAX_DURATION_S:g} s (1 h)"
         )
+    for j, limit in ((1, MAX_DESIRED_DEG), (2, MAX_MEASURED_DEG)):
+        beyond = np.abs(values[:, j]) > limit
+        if np.any(beyond):
+            r = int(np.argmax(beyond))
+            raise EndoservoError(
+                f"recording {p.name!r}, line {int(lines[r])}: {REQUIRED_COLUMNS[j]} reaches "
+                f"{values[r, j]:g}; valid: -{limit:g} to {limit:g} deg"
+            )
     return Recording(name=p.name, t_s=t.copy(), desired_deg=values[:, 1].copy(),
                      measured_deg=values[:, 2].copy())  # fmt: skip
 
@@ -135,7 +158,18 @@ def resample_command(recording: Recording, dt_s: float) -> tuple[FloatArray, Flo
     t_s, desired_deg
         Plant-step times (T,), s, from the recording's first time, and the command (T,),
         deg, at those times.
+
+    Raises
+    ------
+    EndoservoError
+        If the recording spans less than one plant step or more than
+        :data:`MAX_DURATION_S`.
     """
+    if not recording.duration_s <= MAX_DURATION_S:  # a Recording built in code, not loaded
+        raise EndoservoError(
+            f"recording {recording.name!r} spans {recording.duration_s:g} s; valid: at most "
+            f"{MAX_DURATION_S:g} s (1 h)"
+        )
     t0 = recording.t_s[0]
     steps = int(np.floor(recording.duration_s / dt_s + 1e-9))
     if steps < 1:
