@@ -13,6 +13,7 @@ from endoservo.errors import (
     check_fields,
     check_finite,
     check_int,
+    check_positive,
 )
 
 
@@ -54,6 +55,23 @@ def test_strings_and_booleans_are_not_numbers(value):
 def test_numpy_and_python_numbers_are_numbers():
     assert check_finite("x", np.float32(0.5)) == 0.5
     assert check_finite("x", np.int64(3)) == 3.0 and check_finite("x", 2) == 2.0
+
+
+def test_an_integer_no_float_holds_is_named_not_raised_by_float():
+    """float(10**400) raises OverflowError, which escaped as a traceback without a name."""
+    with pytest.raises(EndoservoError, match=r"^x=10{400} is not finite"):
+        check_finite("x", 10**400)
+
+
+def test_check_positive_with_an_upper_bound():
+    assert check_positive("x", 5.0, high=5.0) == 5.0
+    assert check_positive("x", 0.0, allow_zero=True, high=1.0) == 0.0
+    with pytest.raises(
+        EndoservoError, match=r"x=5.5 is out of range; valid: a finite value > 0 and <= 5$"
+    ):
+        check_positive("x", 5.5, high=5.0)
+    with pytest.raises(EndoservoError, match=r"valid: a finite value > 0$"):
+        check_positive("x", 0.0)
 
 
 @pytest.mark.parametrize(

@@ -38,6 +38,8 @@ def check_finite(name: str, value: float) -> float:
         raise EndoservoError(f"{name}={value!r} is not a number; expected a finite float")
     try:
         x = float(value)
+    except OverflowError:  # an int too large for a float (10**400 from a JSON file)
+        raise EndoservoError(f"{name}={value!r} is not finite; expected a finite float") from None
     except (TypeError, ValueError):
         raise EndoservoError(f"{name}={value!r} is not a number; expected a finite float") from None
     if not math.isfinite(x):
@@ -71,11 +73,16 @@ def as_float_array(name: str, value: Any, expected: str = "numbers") -> np.ndarr
         raise error() from None
 
 
-def check_positive(name: str, value: float, *, allow_zero: bool = False) -> float:
-    """Return ``value`` if it is finite and > 0 (or >= 0 with ``allow_zero``), else raise."""
+def check_positive(
+    name: str, value: float, *, allow_zero: bool = False, high: float | None = None
+) -> float:
+    """Return ``value`` if it is finite and > 0 (or >= 0 with ``allow_zero``) and at most
+    ``high`` (when given), else raise."""
     x = check_finite(name, value)
-    if x < 0 or (x == 0 and not allow_zero):
+    if x < 0 or (x == 0 and not allow_zero) or (high is not None and x > high):
         valid = ">= 0" if allow_zero else "> 0"
+        if high is not None:
+            valid += f" and <= {high:g}"
         raise EndoservoError(f"{name}={value!r} is out of range; valid: a finite value {valid}")
     return x
 

@@ -90,10 +90,14 @@ def test_out_of_range_angle_rejected():
 @pytest.mark.parametrize(
     ("field", "value", "match"),
     [
-        ("rolling_radius_mm", -1.0, "rolling_radius_mm=-1.0 is out of range"),
+        ("rolling_radius_mm", -1.0, "rolling_radius_mm=-1.0 mm is out of range"),
         ("hole_offset_mm", float("nan"), "hole_offset_mm=nan is not finite"),
-        ("motor_deg_per_mm", 0.0, "motor_deg_per_mm=0.0 is out of range"),
+        ("motor_deg_per_mm", 0.0, "motor_deg_per_mm=0.0 deg/mm is out of range"),
         ("hole_height_mm", 3.0, "must be smaller than rolling_radius_mm"),
+        # a typo in a profile: these reached the motors as 1e300 deg commands
+        ("q_a0_deg", 1e300, r"q_a0_deg=1e\+300 deg is out of range; valid: -36000 deg to"),
+        ("motor_deg_per_mm", 1e300, r"motor_deg_per_mm=1e\+300 deg/mm is out of range"),
+        ("hole_offset_mm", 1e-300, r"hole_offset_mm=1e-300 mm is out of range; valid: 0.001"),
     ],
 )
 def test_bad_geometry_rejected(field, value, match):

@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 from endoservo.errors import EndoservoError
-from endoservo.plant.config import PlantConfig, TendonSheathParams, plant_config_from_dict
+from endoservo.plant.config import (
+    EncoderConfig,
+    MotorConfig,
+    PlantConfig,
+    TendonSheathParams,
+    plant_config_from_dict,
+)
 from endoservo.plant.profiles import load_profile
 from endoservo.plant.recordings import (
     MAX_DURATION_S,
@@ -47,15 +53,34 @@ def test_continuous_bends_accepted_and_friction_grows_with_them():
     [
         ("friction_coefficient", -0.1, r"friction_coefficient=-0.1 is out of range; valid: 0 to 2"),
         ("tendon_ea_n", float("nan"), r"tendon_ea_n=nan is not finite"),
-        ("pretension_n", 0.0, r"pretension_n=0.0 is out of range; valid: a finite value > 0"),
+        ("pretension_n", 0.0, r"pretension_n=0.0 N is out of range; valid: 0.001 N to 1000 N"),
         ("backbone_stiffness_nmm_per_rad", -1.0, r"backbone_stiffness_nmm_per_rad=-1.0"),
         ("n_elements", 1, r"n_elements=1 is out of range"),
         ("routing_bend_deg", float("inf"), r"routing_bend_deg=inf is not finite"),
+        # typos in a profile, which simulated a joint that never moved
+        ("tendon_ea_n", 1e-300, r"tendon_ea_n=1e-300 N is out of range; valid: 1 N to 1e\+08"),
+        ("tendon_length_mm", 1e300, r"tendon_length_mm=1e\+300 mm is out of range"),
+        ("joint_damping_nmms_per_rad", 1e300, r"valid: a finite value >= 0 and <= 1e\+06"),
+        ("friction_coefficient", 10**400, r"friction_coefficient=1000.* is not finite"),
     ],
 )
 def test_bad_physical_parameters_rejected(field, value, match):
     with pytest.raises(EndoservoError, match=match):
         TendonSheathParams(**{field: value})
+
+
+@pytest.mark.parametrize(
+    ("cls", "field", "value", "match"),
+    [
+        (MotorConfig, "max_speed_deg_s", 1e300, r"max_speed_deg_s=1e\+300 is out of range"),
+        (MotorConfig, "time_constant_s", 1e300, r"time_constant_s=1e\+300 is out of range"),
+        (MotorConfig, "counts_per_rev", 10**12, r"counts_per_rev=1000000000000 is out of"),
+        (EncoderConfig, "counts_per_rev", 2**24 + 1, r"counts_per_rev=16777217 is out of"),
+    ],
+)
+def test_implausible_motor_and_encoder_settings_rejected(cls, field, value, match):
+    with pytest.raises(EndoservoError, match=match):
+        cls(**{field: value})
 
 
 def test_bad_commands_rejected():

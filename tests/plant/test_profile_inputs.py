@@ -41,8 +41,8 @@ def test_an_unknown_top_level_key_is_rejected(tmp_path):
     ("section", "key", "value", "match"),
     [
         ("tendon", "friction_coefficient", float("nan"), r"friction_coefficient=nan is not finite"),
-        ("kinematics", "hole_height_mm", 1e300,
-         r"hole_height_mm=1e\+300 must be smaller than rolling_radius_mm"),
+        ("kinematics", "hole_height_mm", 1e300, r"hole_height_mm=1e\+300 mm is out of range"),
+        ("kinematics", "hole_height_mm", 2.6, r"hole_height_mm=2.6 must be smaller than rolling"),
         ("tendon", "mu", 1, r"plant config 'tendon' has unknown keys \['mu'\]"),
     ],
 )  # fmt: skip
@@ -58,7 +58,8 @@ def test_a_number_no_float_holds_is_named_not_raised_from_float(tmp_path):
     data = paper_dict()
     data["plant"]["tendon"]["friction_coefficient"] = 10**400  # json writes all its digits
     path = write(tmp_path, data)
-    with pytest.raises(EndoservoError, match=r"profile file '.*mine\.json': .*'plant' section"):
+    match = r"profile file '.*mine\.json': friction_coefficient=10{400} is not finite"
+    with pytest.raises(EndoservoError, match=match):
         load_profile(path)
 
 

@@ -44,7 +44,18 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from endoservo.errors import EndoservoError, as_float_array, check_finite, check_positive
+from endoservo.errors import (
+    EndoservoError,
+    as_float_array,
+    check_range,
+)
+
+#: Joint dimensions accepted (mm): 1 µm to 1 m (a 1 m rolling joint is no surgical tool).
+LENGTH_RANGE_MM = (1e-3, 1000.0)
+#: Transmission ratios accepted (deg of motor per mm of wire).
+MOTOR_DEG_PER_MM_RANGE = (1e-3, 1e5)
+#: Largest initial motor position accepted (deg): 100 turns.
+MAX_MOTOR_OFFSET_DEG = 36000.0
 
 FloatArray = NDArray[np.float64]
 
@@ -84,12 +95,14 @@ class KinematicsConfig:
     q_b0_deg: float = 0.0
 
     def __post_init__(self) -> None:
-        check_positive("rolling_radius_mm", self.rolling_radius_mm)
-        check_positive("hole_height_mm", self.hole_height_mm)
-        check_positive("hole_offset_mm", self.hole_offset_mm)
-        check_positive("motor_deg_per_mm", self.motor_deg_per_mm)
-        check_finite("q_a0_deg", self.q_a0_deg)
-        check_finite("q_b0_deg", self.q_b0_deg)
+        # Upper bounds: plausible for any instrument, so that a typo in a profile (1e300)
+        # is refused here instead of reaching the motors as a command.
+        for name in ("rolling_radius_mm", "hole_height_mm", "hole_offset_mm"):
+            check_range(name, getattr(self, name), *LENGTH_RANGE_MM, " mm")
+        check_range("motor_deg_per_mm", self.motor_deg_per_mm, *MOTOR_DEG_PER_MM_RANGE, " deg/mm")
+        for name in ("q_a0_deg", "q_b0_deg"):
+            lim = MAX_MOTOR_OFFSET_DEG
+            check_range(name, getattr(self, name), -lim, lim, " deg")
         if self.hole_height_mm >= self.rolling_radius_mm:
             raise EndoservoError(
                 f"hole_height_mm={self.hole_height_mm!r} must be smaller than "

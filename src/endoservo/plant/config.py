@@ -19,6 +19,25 @@ from endoservo.kinematics import KinematicsConfig
 #: The largest extra sheath bend accepted (deg): two full loops.
 MAX_SHEATH_BEND_DEG = 720.0
 
+# Upper bounds of the physical parameters: generous for any tendon-sheath instrument, so
+# that a typo in a profile (1e300) is refused with its name instead of simulating a joint
+# that never moves or commanding motors to absurd angles.
+#: Pretension range (N).
+PRETENSION_RANGE_N = (1e-3, 1e3)
+#: Tendon length inside the sheath (mm): 1 mm to 100 m.
+TENDON_LENGTH_RANGE_MM = (1.0, 1e5)
+#: Tendon EA (N): from a rubber thread to a 10 mm steel rod.
+TENDON_EA_RANGE_N = (1.0, 1e8)
+#: Largest backbone stiffness (N·mm/rad) and joint damping (N·mm·s/rad).
+MAX_JOINT_STIFFNESS = 1e6
+#: Largest sheath drag (N·s/mm).
+MAX_SHEATH_DAMPING_NS_PER_MM = 1e6
+#: Slowest motor position loop (s), fastest motor (deg/s) and finest resolution
+#: (counts per revolution) of a motor or an encoder.
+MAX_MOTOR_TIME_CONSTANT_S = 10.0
+MAX_MOTOR_SPEED_DEG_S = 1e7
+MAX_COUNTS_PER_REV = 2**24
+
 
 @dataclass(frozen=True, kw_only=True)
 class TendonSheathParams:
@@ -70,14 +89,15 @@ class TendonSheathParams:
     def __post_init__(self) -> None:
         check_range("friction_coefficient", self.friction_coefficient, 0.0, 2.0)
         check_range("routing_bend_deg", self.routing_bend_deg, 0.0, 2.0 * MAX_SHEATH_BEND_DEG)
-        check_positive("pretension_n", self.pretension_n)
-        check_positive("tendon_length_mm", self.tendon_length_mm)
-        check_positive("tendon_ea_n", self.tendon_ea_n)
+        check_range("pretension_n", self.pretension_n, *PRETENSION_RANGE_N, " N")
+        check_range("tendon_length_mm", self.tendon_length_mm, *TENDON_LENGTH_RANGE_MM, " mm")
+        check_range("tendon_ea_n", self.tendon_ea_n, *TENDON_EA_RANGE_N, " N")
         check_positive("backbone_stiffness_nmm_per_rad", self.backbone_stiffness_nmm_per_rad,
-                       allow_zero=True)  # fmt: skip
+                       allow_zero=True, high=MAX_JOINT_STIFFNESS)  # fmt: skip
         check_positive("joint_damping_nmms_per_rad", self.joint_damping_nmms_per_rad,
-                       allow_zero=True)  # fmt: skip
-        check_positive("sheath_damping_ns_per_mm", self.sheath_damping_ns_per_mm, allow_zero=True)
+                       allow_zero=True, high=MAX_JOINT_STIFFNESS)  # fmt: skip
+        check_positive("sheath_damping_ns_per_mm", self.sheath_damping_ns_per_mm,
+                       allow_zero=True, high=MAX_SHEATH_DAMPING_NS_PER_MM)  # fmt: skip
         check_int("n_elements", self.n_elements, 2, 400)
 
     @property
@@ -106,9 +126,10 @@ class MotorConfig:
     max_speed_deg_s: float = 270.0
 
     def __post_init__(self) -> None:
-        check_int("counts_per_rev", self.counts_per_rev, 0)
-        check_positive("time_constant_s", self.time_constant_s, allow_zero=True)
-        check_positive("max_speed_deg_s", self.max_speed_deg_s)
+        check_int("counts_per_rev", self.counts_per_rev, 0, MAX_COUNTS_PER_REV)
+        check_positive("time_constant_s", self.time_constant_s, allow_zero=True,
+                       high=MAX_MOTOR_TIME_CONSTANT_S)  # fmt: skip
+        check_positive("max_speed_deg_s", self.max_speed_deg_s, high=MAX_MOTOR_SPEED_DEG_S)
 
     @property
     def resolution_deg(self) -> float:
@@ -130,7 +151,7 @@ class EncoderConfig:
     counts_per_rev: int = 400
 
     def __post_init__(self) -> None:
-        check_int("counts_per_rev", self.counts_per_rev, 0)
+        check_int("counts_per_rev", self.counts_per_rev, 0, MAX_COUNTS_PER_REV)
 
     @property
     def resolution_deg(self) -> float:
