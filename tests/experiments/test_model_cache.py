@@ -79,3 +79,18 @@ def test_a_corrupt_cached_model_names_the_directory_to_delete(raced, tmp_path: P
     (copy / "features.safetensors").write_bytes(bytes(blob))
     with pytest.raises(EndoservoError, match=rf"cannot be loaded: .*; delete {copy}"):
         ensure_model(QUICK, tmp_path, progress=False)
+
+
+def test_an_unwritable_model_cache_is_refused_before_the_database_and_training(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """It was checked only after the nets had been trained."""
+
+    def never(*args: object, **kwargs: object) -> None:
+        raise AssertionError("work started before the model cache was checked")
+
+    monkeypatch.setattr(presets, "ensure_database", never)
+    monkeypatch.setattr(presets, "train_estimator", never)
+    (tmp_path / "models").write_text("a file where the models directory should be")
+    with pytest.raises(EndoservoError, match=r"model cache directory=.*models.* is an existing"):
+        ensure_model(get_preset("quick"), tmp_path)

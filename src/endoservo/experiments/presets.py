@@ -184,6 +184,8 @@ def ensure_model(
             raise EndoservoError(
                 f"the cached model cannot be loaded: {exc}; delete {target} to train it again"
             ) from None
+    # the cache must take the model before the database is built and the nets trained
+    ensure_output_dir(target.parent, "the model cache directory")
     db = ensure_database(preset, root, progress)
     ckpt = root / "checkpoints" / target.name
     est = train_estimator(
@@ -195,7 +197,6 @@ def ensure_model(
         progress=progress,
         jobs=training_jobs(preset.train, len(preset.theta1_splits) + 1) if jobs is None else jobs,
     )
-    ensure_output_dir(target.parent, "the model cache directory")
     tmp = staging_dir(target.parent, f".{target.name}.")
     try:
         est.save(tmp)
