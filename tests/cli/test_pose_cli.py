@@ -561,3 +561,11 @@ def test_bend_labels_in_file_names_keep_distinct_bends_apart():
     assert [bend_label(b) for b in (0.0, 90.0, 360.0)] == ["000", "090", "360"]
     labels = {bend_label(b) for b in (0.0, 0.4, 359.6, 360.0, 90.25)}
     assert len(labels) == 5 and bend_label(90.5) == "090.5"
+
+
+def test_estimate_says_when_it_finds_no_instrument(cache, tmp_path):
+    """An empty mask still retrieves a nearest render (confidence 0): say so."""
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.full((96, 128, 3), 120, np.uint8))
+    out = invoke("estimate", "--preset", "quick", str(blank), str(frame_file(tmp_path)))
+    assert out.count("no instrument found") == 1 and "blank.png: no instrument found" in out

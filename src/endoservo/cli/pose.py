@@ -147,6 +147,12 @@ def estimate(
     console.print(
         rows_table("estimates", rows, ["image", "theta1_deg", "theta2_deg", "confidence", "ms"])
     )
+    for row in rows:
+        if row["confidence"] == 0.0:  # an empty mask: the nearest render of nothing
+            console.print(
+                f"[yellow]{row['image']}: no instrument found (empty mask, confidence 0); "
+                "its angles mean nothing[/]"
+            )
     maybe_write_json(json_path, rows)
 
 
