@@ -569,3 +569,17 @@ def test_estimate_says_when_it_finds_no_instrument(cache, tmp_path):
     cv2.imwrite(str(blank), np.full((96, 128, 3), 120, np.uint8))
     out = invoke("estimate", "--preset", "quick", str(blank), str(frame_file(tmp_path)))
     assert out.count("no instrument found") == 1 and "blank.png: no instrument found" in out
+
+
+def test_a_command_that_fails_leaves_no_directory_for_its_json(tmp_path):
+    """--json is checked when the command line is parsed; its missing directories are made
+    only when the file is written, not left behind by a command that then fails."""
+    json_path = tmp_path / "new" / "sub" / "x.json"
+    with pytest.raises(EndoservoError, match=r"duration_s=nan is not finite"):
+        runner.invoke(app, ["bench", "loop", "--duration-s", "nan", "--json", str(json_path)],
+                      catch_exceptions=False)  # fmt: skip
+    assert list(tmp_path.iterdir()) == []
+    (tmp_path / "F").write_text("a file")
+    with pytest.raises(EndoservoError, match=r"is under '.*F', an existing file"):
+        runner.invoke(app, ["bench", "loop", "--json", str(tmp_path / "F" / "sub" / "x.json")],
+                      catch_exceptions=False)  # fmt: skip

@@ -87,10 +87,23 @@ def check_json_path(path: Path | None) -> Path | None:
 
 
 def check_output_file(path: Path, option: str) -> Path:
-    """An output file's path must not be a directory, and its directory must be writable."""
+    """An output file's path must not be a directory, and its directory must be writable.
+
+    Nothing is created: the nearest directory that exists is checked, and the missing
+    ones are made when the file is written, so a command that fails before then leaves
+    no empty directory behind.
+    """
     if path.is_dir():
         raise EndoservoError(f"{option}={path} is a directory; valid: a file path")
-    ensure_output_dir(path.parent, f"the directory of {option}")
+    existing = path.parent
+    while not existing.exists() and existing != existing.parent:
+        existing = existing.parent
+    if existing != path.parent and not existing.is_dir():
+        raise EndoservoError(
+            f"the directory of {option}={str(path.parent)!r} is under {str(existing)!r}, an "
+            "existing file; valid: a path under a directory"
+        )
+    ensure_output_dir(existing, f"the directory of {option}")  # exists: only checked
     return path
 
 
