@@ -28,6 +28,14 @@ LoopConfigOpt = Annotated[
 ]
 
 
+def same_file(a: Path, b: Path) -> bool:
+    """Whether two paths name one file: the same resolved path, or one file by two links."""
+    try:
+        return a.resolve() == b.resolve() or (a.is_file() and b.is_file() and a.samefile(b))
+    except OSError:
+        return False
+
+
 def bend_label(bend_deg: float) -> str:
     """A bend in file names: whole degrees as ``090``, others with their decimals
     (``090.5``), so that distinct bends never share a file."""

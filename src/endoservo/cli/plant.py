@@ -38,6 +38,7 @@ from ._common import (
     console,
     maybe_write_json,
     rows_table,
+    same_file,
 )
 
 app = typer.Typer(help="The tendon-sheath plant: sweeps, fitting to recordings, loop plots.")
@@ -119,14 +120,6 @@ def _check_bends(bends: list[float]) -> list[float]:
     return [check_sheath_bend_deg(b, "--bend-deg") for b in bends]
 
 
-def _same_file(a: Path, b: Path) -> bool:
-    """Whether two paths name one file: the same resolved path, or one file by two links."""
-    try:
-        return a.resolve() == b.resolve() or (a.is_file() and b.is_file() and a.samefile(b))
-    except OSError:
-        return False
-
-
 def _refuse_overwriting_inputs(
     inputs: list[tuple[str, Path]], outputs: list[tuple[str, Path | None]]
 ) -> None:
@@ -142,7 +135,7 @@ def _refuse_overwriting_inputs(
     given = [(option, path) for option, path in outputs if path is not None]
     for i, (option, path) in enumerate(given):
         for what, other in [*inputs, *given[:i]]:
-            if _same_file(path, other):
+            if same_file(path, other):
                 raise EndoservoError(
                     f"{option}={str(path)!r} is the {what} {str(other)!r}: writing it would "
                     "overwrite that input; valid: another path"

@@ -12,7 +12,7 @@ import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from endoservo.errors import EndoservoError, check_int
-from endoservo.io import ensure_output_dir
+from endoservo.io import ensure_output_dir, read_bytes
 from endoservo.scene import BUILTIN_BACKGROUNDS
 
 from ._common import check_json_path, console, maybe_write_json, rows_table
@@ -99,7 +99,7 @@ def read_image(path: Path) -> np.ndarray:
         raise EndoservoError(f"image {str(path)!r} is a directory; expected an image file")
     if not path.is_file():
         raise EndoservoError(f"image {str(path)!r} does not exist")
-    data = np.fromfile(str(path), dtype=np.uint8)
+    data = np.frombuffer(read_bytes(path), dtype=np.uint8)
     img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
     if img is None:
         raise EndoservoError(f"image {str(path)!r} is not a readable image file")

@@ -9,7 +9,7 @@ import typer
 
 from endoservo.errors import EndoservoError, check_choice
 
-from ._common import check_output_file, console
+from ._common import check_output_file, console, same_file
 
 CAMERAS = ("cad", "endoscope")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -103,7 +103,7 @@ def render(
     out_suffix = _check_out(out, "--out")
     if mask_out is not None:
         _check_out(mask_out, "--mask-out")
-        if mask_out.resolve() == out.resolve():
+        if same_file(mask_out, out):
             raise EndoservoError(
                 f"--mask-out={str(mask_out)!r} is the --out file; valid: another path"
             )

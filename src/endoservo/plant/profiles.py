@@ -98,7 +98,7 @@ def load_profile(name_or_path: str | Path) -> Profile:
         plant = plant_config_from_dict(data["plant"])
     except EndoservoError as exc:
         raise EndoservoError(f"{where}: {exc}") from None
-    except (TypeError, OverflowError) as exc:  # a value no validator names (a huge integer)
+    except TypeError as exc:  # a value of a type no validator names
         raise EndoservoError(
             f"{where}: its 'plant' section is invalid ({exc}); valid: the fields of a "
             "PlantConfig, with finite numbers"

@@ -35,7 +35,7 @@ from scipy.spatial import cKDTree
 
 from endoservo import __version__
 from endoservo.errors import EndoservoError, check_int
-from endoservo.io import read_format_record, write_bytes_atomic, write_json_atomic
+from endoservo.io import read_bytes, read_format_record, write_bytes_atomic, write_json_atomic
 
 __all__ = [
     "BruteForceIndex",
@@ -463,7 +463,7 @@ def load_index(
     record = read_format_record(
         meta_path, _FORMAT, _FORMAT_VERSION, "expected an index saved by save_index"
     )
-    blob = tensors_path.read_bytes()
+    blob = read_bytes(tensors_path)
     if hashlib.sha256(blob).hexdigest() != record.get("tensors_sha256"):
         raise EndoservoError(
             f"{tensors_path} is corrupted or does not belong to {meta_path} (SHA-256 mismatch)"
