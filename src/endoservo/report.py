@@ -80,8 +80,15 @@ def pose_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
     return _table(["case", "background", "joint", "RMSE (°)", "paper (°)"], out)
 
 
-def write_report(results: dict[str, Any], out_dir: Path) -> Path:
-    """Write ``out_dir/report.md`` from a run's results dict; returns its path."""
+def write_report(
+    results: dict[str, Any], out_dir: Path, *, delivery_latency_s: float | None = None
+) -> Path:
+    """Write ``out_dir/report.md`` from a run's results dict; returns its path.
+
+    ``delivery_latency_s`` is the loop config's ``latency_s``: when set, the trials delivered
+    each estimate that long after its frame whatever the measured time, and the report
+    says so beside the measured figures (``None``: the measured time was used).
+    """
     fig = results.get("figures", {})
     lines = [f"# endoservo run: preset `{results['preset']}`, profile `{results['profile']}`", ""]
     lines += [
@@ -130,6 +137,13 @@ def write_report(results: dict[str, Any], out_dir: Path) -> Path:
             f"ms, p99 {_f(lat['p99'])} ms (paper: within 10 ms on an RTX 2080 Ti).",
             "",
         ]
+        if delivery_latency_s is not None:
+            lines += [
+                f"The trials delivered each estimate a fixed {delivery_latency_s * 1e3:g} ms "
+                "after its frame (the loop config's `latency_s`), so that the results do not "
+                "depend on this machine's speed; the figures above are the measured times.",
+                "",
+            ]
     strips = [(n, f) for n, f in fig.items() if n.startswith("strip_")]
     if strips:
         lines += [

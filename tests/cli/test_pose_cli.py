@@ -244,6 +244,8 @@ def test_run_quick_writes_the_documented_results_and_reuses_them(cache, tmp_path
     assert reused["cached"] and reused["table2"] == results["table2"]
     report = (tmp_path / "again" / "report.md").read_text()
     assert f"wall time {reused['wall_time_s'] / 60:.1f} min (cached results)." in report
+    # the quick loop delivers each estimate a fixed latency_s after its frame: said so
+    assert "delivered each estimate a fixed 10 ms after its frame" in " ".join(report.split())
 
 
 @pytest.mark.parametrize("where", ["foreign", "run_and_notes", "run_and_folder", "cwd", "cache"])
@@ -389,6 +391,17 @@ def test_experiment_without_vision_has_no_estimation_rmse(tmp_path):
     assert all(j["estimation_rmse_deg"] is None for j in json.loads(js.read_text())["joints"])
 
 
+def test_experiment_refuses_a_master_csv_too_short_to_evaluate(tmp_path, monkeypatch):
+    """0.5 s holds 15 camera frames: refused, and before a model is looked for."""
+    monkeypatch.setenv("ENDOSERVO_CACHE", str(tmp_path / "no-cache"))
+    short = master_csv(tmp_path, duration_s=0.51)  # rows to t = 0.5 s
+    with pytest.raises(EndoservoError, match=r"spans 0.5 s; valid: a master CSV of at least 1 s"):
+        runner.invoke(app, ["experiment", "--sheath-deg", "0", "--compensator", "vision-pid",
+                            "--trajectory", str(short), "--out", str(tmp_path / "o")],
+                      catch_exceptions=False)  # fmt: skip
+    assert not (tmp_path / "no-cache").exists() and not (tmp_path / "o").exists()
+
+
 def test_experiment_loop_config_sets_the_gains_and_limits(tmp_path):
     """With its correction limited to 0° the encoder PID commands θ_d, exactly as `none`
     does; with the default limit (no file) it does not."""
@@ -427,8 +440,8 @@ def test_bench_loop_uses_the_loop_config(cache, tmp_path):
 @pytest.mark.parametrize(
     ("extra", "match"),
     [
-        (["--duration-s", "0"], r"duration_s=0.0 s is out of range; valid: 0.01 s to 3600 s"),
-        (["--duration-s", "nan"], r"duration_s=nan is not finite"),
+        (["--duration-s", "0"], r"--duration-s=0.0 s is out of range; valid: 0.01 s to 3600 s"),
+        (["--duration-s", "nan"], r"--duration-s=nan is not finite"),
         (["--loop-config", "FILE"], "is corrupted: the loop config is not valid JSON"),
         (["--loop-config", "RATE"], r"control_rate_hz=500 does not match the plant's dt_s"),
     ],
@@ -508,8 +521,21 @@ def test_experiment_bad_input_fails_before_any_work(tmp_path, extra, match):
          r"would share a label"),
         (["evaluate", "segmentation", "--background", "colon", "--background", "colon"],
          r"would share a label"),
-        (["bench", "pose", "--repeats", "0"], r"repeats=0 is out of range"),
-        (["bench", "plant", "--repeats", "-3"], r"repeats=-3 is out of range"),
+        (["bench", "pose", "--repeats", "0"], r"--repeats=0 is out of range"),
+        (["bench", "plant", "--repeats", "-3"], r"--repeats=-3 is out of range"),
+        (["bench", "render", "--repeats", "0"], r"--repeats=0 is out of range"),
+        (["render", "--theta1", "120", "--theta2", "0", "--out", "X.png"],
+         r"--theta1=120.0 deg is out of range; valid: -90 deg to 90 deg"),
+        (["render", "--theta1", "0", "--theta2", "0", "--theta2-vel", "inf", "--out", "X.png"],
+         r"--theta2-vel=inf is not finite"),
+        (["render", "--theta1", "0", "--theta2", "0", "--frame-index", "-1", "--out", "X.png"],
+         r"--frame-index=-1 is out of range"),
+        (["experiment", "--sheath-deg", "0", "--compensator", "none", "--seed", "-1"],
+         r"--seed=-1 is out of range"),
+        (["experiment", "--sheath-deg", "-5", "--compensator", "none"],
+         r"--sheath-deg=-5.0 deg is out of range"),
+        (["experiment", "--sheath-deg", "0", "--compensator", "pid"],
+         r"--compensator='pid' is unknown"),
         (["estimate", "IMG", "--json", "DIR"], r"--json=.*DIR is a directory; valid: a file"),
         (["render", "--theta1", "10", "--theta2", "0", "--camera", "cad", "--out", "DIR"],
          r"--out=.*DIR is a directory"),
@@ -575,7 +601,7 @@ def test_a_command_that_fails_leaves_no_directory_for_its_json(tmp_path):
     """--json is checked when the command line is parsed; its missing directories are made
     only when the file is written, not left behind by a command that then fails."""
     json_path = tmp_path / "new" / "sub" / "x.json"
-    with pytest.raises(EndoservoError, match=r"duration_s=nan is not finite"):
+    with pytest.raises(EndoservoError, match=r"--duration-s=nan is not finite"):
         runner.invoke(app, ["bench", "loop", "--duration-s", "nan", "--json", str(json_path)],
                       catch_exceptions=False)  # fmt: skip
     assert list(tmp_path.iterdir()) == []

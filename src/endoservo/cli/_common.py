@@ -10,7 +10,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from endoservo.errors import EndoservoError
+from endoservo.errors import EndoservoError, check_int
 from endoservo.io import ensure_output_dir, write_json_atomic
 
 if TYPE_CHECKING:
@@ -81,6 +81,15 @@ def loop_config(path: Path | None, n_joints: int, dt_s: float) -> ClosedLoopConf
         where = f"--loop-config={path}" if path is not None else "the default loop config"
         raise EndoservoError(f"{where}: {exc}") from None
     return config
+
+
+#: The most timed repetitions a ``bench`` command takes.
+MAX_REPEATS = 100_000
+
+
+def check_repeats(repeats: int) -> int:
+    """Validate a ``bench`` command's ``--repeats`` before anything is loaded or built."""
+    return check_int("--repeats", repeats, 1, MAX_REPEATS)
 
 
 def check_json_path(path: Path | None) -> Path | None:

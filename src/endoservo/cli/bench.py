@@ -9,7 +9,14 @@ import typer
 from rich.table import Table
 
 from . import pose
-from ._common import LoopConfigOpt, check_json_path, console, loop_config, maybe_write_json
+from ._common import (
+    LoopConfigOpt,
+    check_json_path,
+    check_repeats,
+    console,
+    loop_config,
+    maybe_write_json,
+)
 
 app = typer.Typer(help="Benchmarks: they print medians and ratios measured in one process.")
 
@@ -37,6 +44,7 @@ def bench_plant(
     from endoservo.plant.bench import run_plant_benchmark
     from endoservo.plant.profiles import load_profile
 
+    check_repeats(repeats)
     figures = run_plant_benchmark(repeats=repeats)
     # The closed loop runs the `paper` profile, whose stiffer, more frictional tendons need
     # the solver's fallback far more often than the default config: time it too.
@@ -54,6 +62,7 @@ def bench_render(
     """Endoscope frame at 640x480 (target <= 30 ms) and CAD silhouette at 100x100 (<= 3 ms)."""
     from endoservo.scene.bench import run_render_benchmark
 
+    check_repeats(repeats)
     figures = run_render_benchmark(repeats=repeats)
     _print("render: p50 / p99 per frame", figures)
     maybe_write_json(json_path, figures)
@@ -84,7 +93,7 @@ def bench_loop(
     from endoservo.scene import EndoscopeRenderer, SceneConfig
 
     # Bad input fails before the model is loaded (or trained).
-    check_range("duration_s", duration_s, *DURATION_RANGE_S, " s")
+    check_range("--duration-s", duration_s, *DURATION_RANGE_S, " s")
     plant = TendonSheathPlant(load_profile("paper").plant, 180.0)
     config = loop_config(loop_config_path, plant.n_joints, plant.dt_s)
     est, _ = pose.load_estimator(model, preset)

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from endoservo.errors import EndoservoError, check_choice
+from endoservo.errors import EndoservoError, check_choice, check_int
 from endoservo.io import ensure_output_dir
 from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile
 
@@ -26,6 +26,9 @@ from .pose import SubgridOpt, load_estimator
 DISCARD_S = 5.0
 #: Duration of the built-in teleoperation trajectory, s.
 TELEOP_DURATION_S = 35.0
+#: Shortest master CSV an experiment replays, s: 30 camera frames at the default 30 Hz.
+#: A shorter trial has too few frames and reversals for its metrics to mean anything.
+MIN_CSV_SPAN_S = 1.0
 
 
 def experiment(
@@ -79,17 +82,17 @@ def experiment(
 
     from .run import _write_csv
 
-    check_choice("compensator", compensator, COMPENSATORS)
+    check_choice("--compensator", compensator, COMPENSATORS)
     if trajectory not in ("sine", "teleop") and not Path(trajectory).is_file():
         raise EndoservoError(
             f"--trajectory={trajectory!r} is neither sine, teleop nor an existing file; "
             "valid: sine, teleop, or the path of a CSV t_s,theta1_deg,theta2_deg"
         )
-    check_sheath_bend_deg(sheath_deg, "sheath_deg")
+    check_sheath_bend_deg(sheath_deg, "--sheath-deg")
+    check_int("--seed", seed, 0)
     prof = load_profile(profile)
     base = loop_config(loop_config_path, prof.plant.n_joints, prof.plant.dt_s)
     check_backgrounds([background])  # a bad name or file fails now, not after the model
-    ensure_output_dir(out)
     dt = prof.plant.dt_s
     sine = SineTrajectory()
     if trajectory == "sine":
@@ -98,6 +101,12 @@ def experiment(
         traj = teleop_trajectory(TELEOP_DURATION_S, dt, seed)
     else:
         traj = load_master_csv(Path(trajectory), dt)
+        if traj[0][-1] < MIN_CSV_SPAN_S - 1e-9:
+            raise EndoservoError(
+                f"--trajectory={trajectory!r} spans {traj[0][-1]:g} s; valid: a master CSV "
+                f"of at least {MIN_CSV_SPAN_S:g} s"
+            )
+    ensure_output_dir(out)  # after every input check: a refused command leaves no directory
     estimator = None
     if compensator in VISION_COMPENSATORS:
         estimator, _ = load_estimator(model, preset, subgrid)

@@ -11,11 +11,11 @@ import numpy as np
 import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from endoservo.errors import EndoservoError, check_int
+from endoservo.errors import EndoservoError
 from endoservo.io import ensure_output_dir, read_bytes
 from endoservo.scene import BUILTIN_BACKGROUNDS
 
-from ._common import check_json_path, console, maybe_write_json, rows_table
+from ._common import check_json_path, check_repeats, console, maybe_write_json, rows_table
 
 dataset_app = typer.Typer(help="The X^b / X^r database of paper Table I.")
 evaluate_app = typer.Typer(help="Evaluate the segmentation (IoU) and the pose estimator (Fig. 7).")
@@ -287,7 +287,7 @@ def bench_pose(
     """Per-stage and end-to-end latency of one 640x480 frame on one CPU thread."""
     from endoservo.estimation.bench import run_pose_benchmark
 
-    check_int("repeats", repeats, 1, 100_000)  # before the model is loaded (or trained)
+    check_repeats(repeats)  # before the model is loaded (or trained)
     est, _ = load_estimator(model, preset)
     figures = run_pose_benchmark(est, repeats=repeats)
     console.print(json.dumps(figures, indent=2))

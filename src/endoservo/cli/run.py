@@ -205,7 +205,7 @@ def run(
 
     from .pose import run_pose_evaluation
 
-    check_choice("preset", preset, PRESETS)
+    check_choice("--preset", preset, PRESETS)
     jobs_from_env()  # a bad $ENDOSERVO_JOBS fails now, not after the model is loaded
     target = check_run_out(out)  # a link's target: the directory that is replaced
     start = time.perf_counter()
@@ -232,7 +232,8 @@ def run(
             results["cached"] = True
             results["wall_time_s"] = time.perf_counter() - start
             write_json_atomic(stage / "results.json", results)
-            write_report(results, stage)  # says "cached", with this call's wall time
+            # the report says "cached", with this call's wall time
+            write_report(results, stage, delivery_latency_s=base.latency_s)
             replace_dir(stage, target)
         except BaseException:
             shutil.rmtree(stage, ignore_errors=True)
@@ -302,7 +303,7 @@ def run(
         }
         write_json_atomic(work / "config.json", config)
         write_json_atomic(work / "results.json", results)
-        write_report(results, work)
+        write_report(results, work, delivery_latency_s=base.latency_s)
         stage = _stage_out(target, work)
     except BaseException:
         shutil.rmtree(work, ignore_errors=True)
