@@ -51,7 +51,7 @@ def test_render_endoscope_writes_rgb_in_the_right_channel_order(tmp_path) -> Non
 @pytest.mark.parametrize(
     ("args", "match"),
     [
-        (["--theta1", "95", "--theta2", "0"], r"theta1_deg=95.0 deg is out of range"),
+        (["--theta1", "95", "--theta2", "0"], r"--theta1=95.0 deg is out of range"),
         (["--theta1", "0", "--theta2", "-50", "--camera", "fisheye"],
          r"--camera='fisheye' is unknown; valid: cad, endoscope"),
         (["--theta1", "0", "--theta2", "0", "--background", "kidney"],
@@ -88,5 +88,5 @@ def test_console_script_prints_one_line_and_no_traceback(tmp_path) -> None:
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120)  # fmt: skip
     assert proc.returncode == 2
-    assert "theta2_deg=-91.0 deg is out of range" in proc.stderr.replace("\n", " ")
+    assert "--theta2=-91.0 deg is out of range" in proc.stderr.replace("\n", " ")
     assert "Traceback" not in proc.stderr
