@@ -323,6 +323,32 @@ def test_jpeg_is_the_last_stage_and_its_error_falls_with_quality() -> None:
     assert errors[0] > errors[1] > errors[2] > 0.0, errors
 
 
+def test_sensor_noise_std_follows_the_exposed_signal_in_a_vignetted_corner(tmp_path) -> None:
+    """std = sqrt(read² + gain·signal) of the signal that reaches the sensor, in the bright
+    centre and in a corner darkened by vignetting alike. The difference of two frames of
+    one pose, with every drift and the JPEG off, is noise alone (times sqrt 2)."""
+    grey = tmp_path / "grey.png"
+    cv2.imwrite(str(grey), np.full((480, 640, 3), 150, np.uint8))
+    corr = replace(CorruptionConfig(), exposure_drift=0.0, white_balance_drift=0.0,
+                   exposure_jitter=0.0, jpeg_quality=None)  # fmt: skip
+    cam = EndoscopeRenderer(SceneConfig(corruption=corr), background=str(grey), seed=0)
+    try:
+        a, b = (cam.render(20.0, -10.0, frame_index=i) for i in (1, 2))
+    finally:
+        cam.close()
+    diff = (a.image.astype(float) - b.image.astype(float)) / np.sqrt(2.0)
+    patches = {"corner": np.s_[0:40, 0:40], "side": np.s_[100:140, 460:500]}
+    signals = []
+    for name, patch in patches.items():
+        assert not (a.mask[patch].any() or b.mask[patch].any()), name  # tissue only
+        signal = 0.5 * (a.image[patch].mean() + b.image[patch].mean())
+        model = np.sqrt(corr.read_noise_dn**2 + corr.shot_noise_gain * signal)
+        # 4800 samples: the std is measured to ~1 %; the old pre-vignetting std was 27 % off
+        assert diff[patch].std() == pytest.approx(model, rel=0.05), (name, signal)
+        signals.append(signal)
+    assert signals[0] < 0.8 * signals[1]  # the corner is darker: the case that matters
+
+
 def test_rendering_works_when_mujoco_was_imported_first() -> None:
     """MUJOCO_GL is chosen by endoservo.scene even if mujoco was imported before it."""
     import os

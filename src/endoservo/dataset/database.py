@@ -73,7 +73,10 @@ __all__ = [
 ]
 
 DATABASE_FORMAT = "endoservo.database"
-_FORMAT_VERSION = 1
+#: Bumped whenever the rendered frames change, so cached databases (and the models
+#: trained on them, whose key holds the database's) are rebuilt. 2: shot noise follows
+#: the exposed (vignetted) signal.
+_FORMAT_VERSION = 2
 _INDEX = "index.json"
 _XB = "xb.safetensors"
 _XR = "xr.safetensors"

@@ -131,9 +131,13 @@ def noise_bank(seed: int, n: int) -> np.ndarray:
     """A seeded bank of ``n`` standard-normal float32 samples (see :func:`add_sensor_noise`).
 
     Drawing 0.9 M fresh normals per frame costs ~9 ms with NumPy, a third of the frame
-    budget; instead each frame takes a window of this bank at an offset drawn from the
-    frame's own generator. Noise is still deterministic in ``(seed, frame_index)`` and
-    differs between frames (it is shifted, not repeated).
+    budget; instead each frame takes a window of this bank at an offset drawn uniformly
+    from the frame's own generator, so noise is deterministic in ``(seed, frame_index)``.
+    With a bank of twice the frame's size there are about 0.92 M offsets, so two frames of
+    one seed share their noise field with probability ~1e-6 (19 pairs among 6000 frames,
+    none of them at the same pose), and frames whose offsets are close share a pattern
+    shifted by a few pixels. Neither matters to the pose estimator, which sees each pose
+    once per database; a seed is one camera, and a new seed gives a new bank.
     """
     rng = np.random.default_rng([int(seed), 0x62616E6B])  # "bank" stream
     return rng.standard_normal(n, dtype=np.float32)
@@ -153,15 +157,17 @@ def add_sensor_noise(
 ) -> np.ndarray:
     """Add shot and read noise to a float32 image (in DN, 0-255).
 
-    The noise std is looked up from the 8-bit ``signal`` (the exposure gains are within a
-    few percent of 1, so the pre-gain level is used), independently per pixel and channel.
+    The noise std is looked up from the 8-bit ``signal``, independently per pixel and
+    channel. The renderer passes the exposed image itself (after exposure, white balance
+    and vignetting, rounded and saturated): shot noise follows the light that reaches the
+    sensor, so a vignetted corner is as much quieter as it is darker.
 
     Parameters
     ----------
     image
         float32, shape (H, W, 3), the exposed image.
     signal
-        uint8, shape (H, W, 3), the signal that sets the shot noise.
+        uint8, shape (H, W, 3), the signal that sets the shot noise (the exposed image).
     std_lut
         From :func:`noise_std_lut`.
     noise

@@ -432,7 +432,8 @@ class EndoscopeRenderer(_InstrumentView):
         if self._noise_bank is not None:
             offset = int(rng.integers(0, self._noise_bank.size - img.size + 1))
             noise = self._noise_bank[offset : offset + img.size].reshape(img.shape)
-            img = add_sensor_noise(img, comp, self._noise_lut, noise)
+            # the std follows the exposed signal: gains and vignetting come first
+            img = add_sensor_noise(img, cv2.convertScaleAbs(img), self._noise_lut, noise)
         rgb = cv2.convertScaleAbs(cv2.max(img, (0.0, 0.0, 0.0, 0.0)))  # round, saturate
         t_photo = clock()
 
