@@ -103,6 +103,36 @@ def test_cache_reuse_does_not_render(
         build_database(DatabaseConfig(step_deg=10.0, backgrounds=("colon",), image_size=24), root)
 
 
+def test_a_build_finished_meanwhile_by_another_process_is_kept(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """While this build renders, another finishes the same one: this build returns
+    theirs, untouched (a reader may have it open), and leaves no staging directory."""
+    cfg = DatabaseConfig(step_deg=25.0, theta1_range_deg=(0, 25), theta2_range_deg=(-25, 25),
+                         backgrounds=("colon",), image_size=8)  # fmt: skip
+    grid = np.array([(a, b) for a in cfg.theta1_grid for b in cfg.theta2_grid])
+    m = len(grid)
+
+    def arrays(fill: bool) -> dict[str, np.ndarray]:
+        masks = np.full((m, 8, 8), fill)
+        return {"xb": masks, "xb_labels": grid, "xb_bg": np.zeros(m, np.int64),
+                "xr": masks.copy(), "xr_labels": grid}  # fmt: skip
+
+    theirs: dict[str, object] = {}
+
+    def render_while_another_finishes(config: object, progress: bool) -> dict:
+        monkeypatch.setattr(dbmod, "_render_all", lambda c, p: arrays(True))
+        other = build_database(cfg, tmp_path, progress=False)  # the other process
+        theirs["inode"] = (other.path / "index.json").stat().st_ino
+        return arrays(False)
+
+    monkeypatch.setattr(dbmod, "_render_all", render_while_another_finishes)
+    db = build_database(cfg, tmp_path, progress=False)
+    assert (db.path / "index.json").stat().st_ino == theirs["inode"]
+    assert db.xr.all()  # their masks, not this build's
+    assert sorted(p.name for p in tmp_path.iterdir()) == [cfg.config_hash()]
+
+
 def test_killed_build_leaves_nothing_trusted(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -176,6 +206,35 @@ def test_paper_datasets_ranges_and_balance(built: tuple[Path, dbmod.Database]) -
     np.testing.assert_array_equal(again["theta1"].xr_index, d1.xr_index)
     other = paper_datasets(db, seed=1)
     assert not np.array_equal(other["theta1"].xr_index, d1.xr_index)
+
+
+def _unrendered(cfg: DatabaseConfig) -> dbmod.Database:
+    """A database on ``cfg``'s grid with blank masks: the pair sets need only its labels."""
+    xr_labels = np.array([(a, b) for a in cfg.theta1_grid for b in cfg.theta2_grid])
+    n, s = len(xr_labels), cfg.image_size
+    blank = np.zeros((n, s, s), bool)
+    xb_labels = EncoderConfig().quantise_deg(xr_labels)
+    return dbmod.Database(blank, xb_labels, np.zeros(n, np.int64), blank.copy(), xr_labels, cfg)
+
+
+def test_the_paper_splits_hold_both_their_ends_on_the_1_degree_grid() -> None:
+    """Table I: D_theta2^1 holds theta1 in [-5, 10], ^2 [11, 30], ^3 [31, 50], ends
+    included (the 10-degree test grid above has no angle at 10, 11, 30, 31 or 50)."""
+    cfg = DatabaseConfig(theta2_range_deg=(-2.0, 2.0), backgrounds=("colon",), image_size=8)
+    sets = paper_datasets(_unrendered(cfg))
+    held = {k: set(np.unique(sets[f"theta2_{k}"].x1_labels[:, 0]).tolist()) for k in (1, 2, 3)}
+    assert held[1] == set(np.arange(-5.0, 11.0).tolist())
+    assert held[2] == set(np.arange(11.0, 31.0).tolist())
+    assert held[3] == set(np.arange(31.0, 51.0).tolist())
+
+
+def test_a_grid_theta1_in_no_split_is_refused() -> None:
+    """Half-degree steps put -5.5, 10.5 and 30.5 between the paper's splits: their frames
+    would be in no theta2 set."""
+    cfg = DatabaseConfig(theta1_range_deg=(-5.5, 50.0), theta2_range_deg=(-2.0, 2.0),
+                         backgrounds=("colon",), image_size=8)  # fmt: skip
+    with pytest.raises(EndoservoError, match=r"theta1 = -5.5, 10.5, 30.5 deg in no split"):
+        paper_datasets(_unrendered(cfg))
 
 
 @pytest.mark.parametrize(

@@ -218,6 +218,32 @@ def test_corrupted_checkpoint_is_refused(small_pairs, tmp_path: Path) -> None:
         train_siamese(*small_pairs, MODEL, SHORT, tmp_path, progress=False)
 
 
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (lambda r: r.pop("tensors_sha256"), r"tensors_sha256=None; valid: 64 lowercase hex"),
+        (lambda r: r.update(epoch=-1), r"epoch=-1 with 1 epochs of history"),
+        (lambda r: r.update(epoch=2), r"epoch=2 with 1 epochs of history"),
+        (lambda r: r.update(epoch=True), r"epoch=True"),
+        (lambda r: r.update(tensors_file="../x.safetensors"), r"tensors_file='../x.safetensors'"),
+        (lambda r: r.update(history={"loss": [1.0]}), r"history=\{'loss': \[1.0\]\}"),
+        (lambda r: r["history"].update(loss=["x"]), r"history holds a non-number"),
+    ],
+)
+def test_a_checkpoint_record_that_does_not_vouch_for_its_state_is_refused(
+    small_pairs, tmp_path: Path, edit, match: str
+) -> None:
+    """Without its checksum the tensors are not this record's; an epoch count the history
+    does not match, or a tensors file outside the directory, is not a finished epoch."""
+    one = TrainConfig(**{**SHORT.to_dict(), "epochs": 1})
+    train_siamese(*small_pairs, MODEL, one, tmp_path, progress=False)
+    record = json.loads((tmp_path / "train_state.json").read_text())
+    edit(record)
+    (tmp_path / "train_state.json").write_text(json.dumps(record))
+    with pytest.raises(EndoservoError, match=rf"train_state\.json is corrupted: {match}"):
+        train_siamese(*small_pairs, MODEL, SHORT, tmp_path, progress=False)
+
+
 def test_progress_bar_shows_epoch_and_loss(small_pairs, capsys) -> None:
     cfg = TrainConfig(**{**SHORT.to_dict(), "epochs": 1})
     train_siamese(*small_pairs, MODEL, cfg, progress=True)

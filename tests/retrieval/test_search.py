@@ -45,6 +45,16 @@ def _naive(features: np.ndarray, q: np.ndarray, k: int) -> tuple[np.ndarray, np.
     return np.array(idx), np.array(dist)
 
 
+def test_make_index_names_an_option_or_backend_it_does_not_take() -> None:
+    assert make_index("kdtree", leafsize=4).leafsize == 4
+    with pytest.raises(EndoservoError, match=r"'brute' takes no option 'leafsize'; valid: no opt"):
+        make_index("brute", leafsize=3)
+    with pytest.raises(EndoservoError, match=r"'kdtree' takes no option 'k'; valid: leafsize"):
+        make_index("kdtree", k=3)
+    with pytest.raises(EndoservoError, match=r"index backend \['kdtree'\] is unknown"):
+        make_index(["kdtree"])  # type: ignore[arg-type]
+
+
 def test_backends_are_registered() -> None:
     assert {"kdtree", "brute"} <= set(BACKENDS)
     assert isinstance(make_index("kdtree"), KDTreeIndex)
@@ -168,12 +178,13 @@ def test_input_checks(name: str) -> None:
         index.build(bad, labels)
     with pytest.raises(EndoservoError, match="labels has 9 rows but features has 10"):
         index.build(features, labels[:9])
-    with pytest.raises(EndoservoError, match=r"labels has shape \(10,\); expected a 2-D array"):
+    with pytest.raises(EndoservoError, match=r"labels has shape \(10,\); expected a 2-D array; "
+                       r"use labels\[:, None\] for one value per row"):  # fmt: skip
         index.build(features, labels[:, 0])
     index.build(features, labels)
     with pytest.raises(EndoservoError, match=r"q has dimension 5 .* the database has D=4"):
         index.query(np.zeros((2, 5), np.float32))
-    with pytest.raises(EndoservoError, match=r"use x\[None, :\] for a single vector"):
+    with pytest.raises(EndoservoError, match=r"use q\[None, :\] for a single vector"):
         index.query(np.zeros(4, np.float32))
     with pytest.raises(EndoservoError, match="q contains NaN or infinite values"):
         index.query(np.full((1, 4), np.inf, np.float32))

@@ -269,3 +269,43 @@ def test_an_unreadable_background_file_is_a_clear_error(tmp_path, monkeypatch) -
     monkeypatch.setattr(Path, "read_bytes", refuse)
     with pytest.raises(EndoservoError, match=r"locked.png cannot be read \(Permission denied\)"):
         load_background(path)
+
+
+def test_a_mismatch_that_could_scale_a_link_out_of_range_is_refused_for_every_seed() -> None:
+    """pitch_length_mm=1 is valid, and so is a 30 % link mismatch; together some seeds would
+    draw a 0.9 mm pitch section and fail, others not. Refused up front, naming both."""
+    from endoservo.scene.config import InstrumentGeometry, MismatchConfig
+
+    with pytest.raises(
+        EndoservoError,
+        match=r"instrument.pitch_length_mm=1 mm with mismatch"
+        r".link_length_fraction=0.3 spans 0.7 to 1.3 mm; valid: within 1 to",
+    ):
+        SceneConfig(instrument=InstrumentGeometry(pitch_length_mm=1.0),
+                    mismatch=MismatchConfig(link_length_fraction=0.3))  # fmt: skip
+    SceneConfig(instrument=InstrumentGeometry(pitch_length_mm=1.0),
+                mismatch=MismatchConfig(link_length_fraction=0.0))  # fmt: skip
+
+
+def test_a_wide_pinhole_without_distortion_is_a_valid_calibration() -> None:
+    """fx = fy = 100 px spans ~143 deg diagonally: its corner lies beyond r = 3, where the
+    fold-over check used to stop looking, though an undistorted map cannot fold."""
+    from endoservo.scene import CadRenderer
+    from endoservo.scene.config import CameraCalibration
+
+    wide = CameraCalibration(fx_px=100.0, fy_px=100.0, k1=0.0, k2=0.0, k3=0.0, p1=0.0, p2=0.0)
+    cad = CadRenderer(SceneConfig(camera=wide))
+    try:
+        assert cad.render(20.0, -10.0).any()
+    finally:
+        cad.close()
+    with pytest.raises(EndoservoError, match="folds over inside the image"):
+        CameraCalibration(k1=-1.5)
+
+
+@pytest.mark.parametrize("field", ["drift_period_s", "frame_rate_hz"])
+def test_drift_timing_is_bounded_away_from_zero(field: str) -> None:
+    from endoservo.scene.config import CorruptionConfig
+
+    with pytest.raises(EndoservoError, match=rf"{field}=1e-320 .*is out of range"):
+        CorruptionConfig(**{field: 1e-320})

@@ -89,6 +89,29 @@ def test_one_degree_changes_move_pixels_at_100x100(cad: CadRenderer, tol) -> Non
         assert (base ^ cad.render(t1, t2 + 1)).sum() >= tol["min_pixels_per_degree_100"]
 
 
+@pytest.mark.parametrize("size", [(100, 100), (640, 120), (64, 256)])
+def test_cad_canvas_samples_every_output_pixel_supersample_times_both_ways(
+    cad: CadRenderer, size: tuple[int, int]
+) -> None:
+    """The canvas holds >= cad_supersample px per output pixel along both axes at the image
+    centre, whatever the aspect (a wide output used to get 0.6 px horizontally)."""
+    _, lens = cad._target(size)
+    s = cad.config.cad_supersample
+    cy, cx = (d // 2 for d in lens.map_x.shape)
+    step_u = float(lens.map_x[cy, cx + 1] - lens.map_x[cy, cx]) * s  # canvas px per output px
+    step_v = float(lens.map_y[cy, cx] - lens.map_y[cy + 1, cx]) * s
+    assert min(step_u, step_v) >= 0.99 * s, (step_u, step_v)
+
+
+def test_a_cad_size_whose_canvas_would_not_fit_is_named() -> None:
+    cad = CadRenderer(replace(SceneConfig(), cad_supersample=4))
+    try:
+        with pytest.raises(EndoservoError, match=r"size=\(2048, 4\) with cad_supersample=4 needs"):
+            cad.render(0.0, 0.0, size=(2048, 4))
+    finally:
+        cad.close()
+
+
 def test_projected_jaw_tips_lie_on_the_rendered_mask(cad: CadRenderer, tol) -> None:
     r = int(np.ceil(tol["projection_px"]))
     for t1, t2 in [(0.0, 0.0), (40.0, -35.0), (-5.0, 50.0)]:
@@ -374,6 +397,13 @@ def test_bad_sites_sizes_calibrations_and_a_closed_renderer_are_named(cad: CadRe
     # an unknown site id is -1, which would index the last site (the tip) silently
     with pytest.raises(EndoservoError, match=r"unknown site\(s\) \['tipp'\]; valid: .*tip"):
         cad.project(20.0, -10.0, sites=["tipp"])
+    with pytest.raises(EndoservoError, match=r"sites=\['tip', 5\] is not a list of site names"):
+        cad.project(20.0, -10.0, sites=["tip", 5])  # type: ignore[list-item]
+    # one name as a string is that site, not its characters
+    np.testing.assert_array_equal(
+        cad.project(20.0, -10.0, sites="tip"),  # type: ignore[arg-type]
+        cad.project(20.0, -10.0, sites=["tip"]),
+    )
     for size in ((0, 0), "640x480"):
         with pytest.raises(EndoservoError, match="size"):
             cad.project(20.0, -10.0, size=size)  # type: ignore[arg-type]

@@ -434,7 +434,17 @@ def build_database(config: DatabaseConfig, root: str | Path, progress: bool = Tr
             "mask_packing": "numpy.packbits of each row-major flattened mask, axis=1",
         }
         (tmp / _INDEX).write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-        if final.exists():  # an untrusted leftover: move it aside, then drop it
+        if final.exists():
+            # another process may have finished the same build while this one rendered:
+            # theirs is as good, and a reader may have it open; keep it
+            try:
+                db = load_database(final, config)
+            except EndoservoError:
+                db = None
+            if db is not None:
+                shutil.rmtree(tmp, ignore_errors=True)
+                return db
+            # an untrusted leftover: move it aside, then drop it
             trash = Path(tempfile.mkdtemp(prefix=f".old-{key}-", dir=root))
             os.replace(final, trash / "old")
             shutil.rmtree(trash, ignore_errors=True)
@@ -518,6 +528,14 @@ def in_split(theta1: np.ndarray, split: tuple[float, float]) -> np.ndarray:
     return (theta1 >= split[0] - _EPS) & (theta1 <= split[1] + _EPS)
 
 
+def uncovered_theta1(theta1_deg: np.ndarray, splits: tuple[tuple[float, float], ...]) -> np.ndarray:
+    """The values of ``theta1_deg`` (deg) that lie in none of the θ1 ``splits``."""
+    inside = np.zeros(np.shape(theta1_deg), dtype=bool)
+    for split in splits:
+        inside |= in_split(theta1_deg, split)
+    return np.asarray(theta1_deg)[~inside]
+
+
 def _pairs(
     db: Database,
     rng: np.random.Generator,
@@ -572,8 +590,9 @@ def paper_datasets(
     Raises
     ------
     EndoservoError
-        If theta2 = 0 is not on the grid, a split holds no grid angle, or a set has no
-        possible false pair.
+        If theta2 = 0 is not on the grid, a split holds no grid angle, a grid theta1 lies
+        in no split (its frames would be in no theta2 set), or a set has no possible
+        false pair.
     """
     if not isinstance(db, Database):
         raise EndoservoError(f"db is a {type(db).__name__}; expected Database")
@@ -581,6 +600,13 @@ def paper_datasets(
     check_finite("seed", seed)
     rng = np.random.default_rng(check_int("seed", seed, 0))
     gb = db.xb_grid_labels
+    outside = np.unique(np.round(uncovered_theta1(gb[:, 0], splits), 6))
+    if outside.size:
+        shown = ", ".join(f"{v:g}" for v in outside[:6]) + (" ..." if outside.size > 6 else "")
+        raise EndoservoError(
+            f"theta1_splits={theta1_splits!r} leave the grid's theta1 = {shown} deg in no "
+            "split; valid: splits covering every theta1 of the grid"
+        )
     r1, r2 = db.xr_labels[:, 0], db.xr_labels[:, 1]
     out: dict[str, PairSet] = {}
 

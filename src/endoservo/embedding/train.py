@@ -15,9 +15,10 @@ raising ``epochs``); but torch's CPU kernels may sum in another order on another
 of threads, so weights trained (or resumed) on another thread count differ by rounding
 (about 1e-7 here), and ``num_threads=0`` (torch's default) ties the weights to the host.
 
-Two practical notes. With the paper's α = 0.01 the L2 term of the default network is
-about 12.8 at initialisation, against at most margin²/2 = 0.5 for the contrastive term,
-so early training mostly shrinks the weights; watch ``TrainResult.contrastive_losses``.
+Two practical notes. With α = 0.01 (from the authors' code; the paper gives no value) the
+L2 term of the default network is about 12.8 at initialisation, against at most
+margin²/2 = 0.5 for the contrastive term, so early training mostly shrinks the weights;
+watch ``TrainResult.contrastive_losses``.
 And on a small shared CPU, ``num_threads=2`` can be many times slower than 1 when
 another process competes for the cores (OpenMP threads spin-wait).
 """
@@ -25,6 +26,7 @@ another process competes for the cores (OpenMP threads spin-wait).
 from __future__ import annotations
 
 import hashlib
+import re
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -283,9 +285,35 @@ def _load_state(
             f"cannot resume from the checkpoint in {directory}: it was made with a different "
             f"configuration ({'; '.join(diffs)}); use another checkpoint_dir or delete it"
         )
-    if not isinstance(record.get("epoch"), int) or "tensors_file" not in record:
-        raise EndoservoError(f"{path} is corrupted: no finished epoch or tensors file recorded")
-    tensors = load_tensors(directory / str(record["tensors_file"]), record.get("tensors_sha256"))
+    epoch, history = record.get("epoch"), record.get("history")
+    if (
+        not isinstance(history, dict)
+        or set(history) != {"loss", "contrastive", "lr"}
+        or not all(isinstance(v, list) for v in history.values())
+    ):
+        raise EndoservoError(f"{path} is corrupted: history={history!r}; valid: the three lists")
+    # one loss per finished epoch: an epoch the history does not account for is not one
+    if (
+        isinstance(epoch, bool)
+        or not isinstance(epoch, int)
+        or epoch < 0
+        or any(len(v) != epoch for v in history.values())
+    ):
+        raise EndoservoError(
+            f"{path} is corrupted: epoch={epoch!r} with {len(history['loss'])} epochs of "
+            "history; valid: the number of finished epochs"
+        )
+    name, sha = record.get("tensors_file"), record.get("tensors_sha256")
+    if not isinstance(name, str) or not name or Path(name).name != name or name in (".", ".."):
+        raise EndoservoError(
+            f"{path} is corrupted: tensors_file={name!r}; valid: a file name in its directory"
+        )
+    # the checksum is what makes the tensors this record's: without it they are not trusted
+    if not isinstance(sha, str) or re.fullmatch(r"[0-9a-f]{64}", sha) is None:
+        raise EndoservoError(
+            f"{path} is corrupted: tensors_sha256={sha!r}; valid: 64 lowercase hex digits"
+        )
+    tensors = load_tensors(directory / name, sha)
     model_state = {k[len("model.") :]: v for k, v in tensors.items() if k.startswith("model.")}
     try:
         model.load_state_dict(model_state, strict=True)
@@ -293,8 +321,10 @@ def _load_state(
         scheduler.load_state_dict(unpack_state(record["scheduler"], tensors))
     except (KeyError, RuntimeError, ValueError, TypeError) as exc:
         raise EndoservoError(f"{path} is corrupted: {exc}") from None
-    history = record.get("history", {})
-    return int(record["epoch"]), {k: list(map(float, v)) for k, v in history.items()}
+    try:
+        return epoch, {k: [float(x) for x in v] for k, v in history.items()}
+    except (TypeError, ValueError) as exc:
+        raise EndoservoError(f"{path} is corrupted: history holds a non-number ({exc})") from None
 
 
 def train_siamese(

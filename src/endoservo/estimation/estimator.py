@@ -62,6 +62,7 @@ from endoservo.dataset.database import (
     check_splits,
     in_split,
     paper_datasets,
+    uncovered_theta1,
 )
 from endoservo.embedding import (
     SiameseConfig,
@@ -162,14 +163,6 @@ class _GridLine:
         diff = self.features[i - 1 : i + 2] - feature
         sq_dist = np.einsum("ij,ij->i", diff, diff)
         return parabola_vertex_deg(self.angles_deg[i - 1 : i + 2], sq_dist)
-
-
-def uncovered_theta1(theta1_deg: np.ndarray, splits: tuple[tuple[float, float], ...]) -> np.ndarray:
-    """The values of ``theta1_deg`` (deg) that lie in none of the θ1 ``splits``."""
-    inside = np.zeros(np.shape(theta1_deg), dtype=bool)
-    for split in splits:
-        inside |= in_split(theta1_deg, split)
-    return np.asarray(theta1_deg)[~inside]
 
 
 def _angles(values: np.ndarray, most: int = 6) -> str:

@@ -164,7 +164,13 @@ def _check_array(name: str, x: object, width: int | None = None) -> np.ndarray:
     if not isinstance(x, np.ndarray):
         raise EndoservoError(f"{name} is a {type(x).__name__}; expected a numpy array")
     if x.ndim != 2:
-        hint = "; use x[None, :] for a single vector" if x.ndim == 1 else ""
+        # a 1-D query is one vector (1, D); 1-D labels are one label per row (N, 1)
+        fix = (
+            f"{name}[:, None] for one value per row"
+            if name == "labels"
+            else (f"{name}[None, :] for a single vector")
+        )
+        hint = f"; use {fix}" if x.ndim == 1 else ""
         raise EndoservoError(f"{name} has shape {x.shape}; expected a 2-D array{hint}")
     if not (np.issubdtype(x.dtype, np.floating) or np.issubdtype(x.dtype, np.integer)):
         raise EndoservoError(f"{name} has dtype {x.dtype}; expected a float array")
@@ -391,9 +397,19 @@ def available_backends() -> tuple[str, ...]:
 
 
 def make_index(name: str, **options: Any) -> FeatureIndex:
-    """A new, empty index of backend ``name`` ("kdtree", "brute" or "faiss")."""
-    if name not in _BACKENDS:
+    """A new, empty index of backend ``name`` ("kdtree", "brute" or "faiss").
+
+    ``options`` go to the backend: ``leafsize`` for "kdtree", none for the others.
+    """
+    if not isinstance(name, str) or name not in _BACKENDS:
         raise EndoservoError(f"index backend {name!r} is unknown; valid: {', '.join(_BACKENDS)}")
+    accepted = ("leafsize",) if name == "kdtree" else ()
+    unknown = sorted(set(options) - set(accepted))
+    if unknown:
+        raise EndoservoError(
+            f"index backend {name!r} takes no option {', '.join(map(repr, unknown))}; valid: "
+            + (", ".join(accepted) or "no options")
+        )
     return _BACKENDS[name](**options)  # type: ignore[return-value]
 
 

@@ -44,12 +44,13 @@ class CameraCalibration:
 
     The defaults are the documented calibration of the simulated 640x480 USB endoscope
     (a MISUMI MD-V20904L-class micro camera): fx = 541.2 px, fy = 539.6 px, principal
-    point (322.5, 236.8) px, i.e. about 61 deg horizontal, 48 deg vertical and 73 deg
-    diagonal field of view, with moderate barrel distortion (k1 = -0.28, k2 = 0.09,
-    p1 = 0.0006, p2 = -0.0004, k3 = -0.012: the corners are pulled in by ~13 %), as is
-    typical of such wide-angle lenses. The CAD camera and the endoscope
-    camera share this calibration (the paper's "virtual camera with the same interior
-    calibration parameters").
+    point (322.5, 236.8) px, with moderate barrel distortion (k1 = -0.28, k2 = 0.09,
+    p1 = 0.0006, p2 = -0.0004, k3 = -0.012: the ray imaged at a corner is pulled in by
+    ~17 % from where a pinhole would put it), as is typical of such wide-angle lenses.
+    The pinhole alone (``fov_deg``) spans about 61 deg horizontally, 48 deg vertically
+    and 73 deg diagonally; through the lens the frame sees about 67, 51 and 84 deg. The
+    CAD camera and the endoscope camera share this calibration (the paper's "virtual
+    camera with the same interior calibration parameters").
 
     Pixel convention: OpenCV's, i.e. ``u`` (column) grows to the right, ``v`` (row) grows
     downwards, and the centre of the top-left pixel is (0, 0).
@@ -92,15 +93,18 @@ class CameraCalibration:
         for name in ("p1", "p2"):
             check_range(name, getattr(self, name), -0.05, 0.05)
         # The radial model must be monotonic out to the image corners, or the lens map
-        # folds over itself and cannot be inverted.
+        # folds over itself and cannot be inverted. (Without radial terms it is the
+        # identity, monotonic however wide the field of view.)
         corners_x = np.array([-self.cx_px, self.width_px - self.cx_px]) / self.fx_px
         corners_y = np.array([-self.cy_px, self.height_px - self.cy_px]) / self.fy_px
         r_corner = float(np.hypot(np.abs(corners_x).max(), np.abs(corners_y).max()))
-        r_u = np.linspace(0.0, 3.0, 3001)
+        r_top = max(3.0, 3.0 * r_corner)  # far enough out for the corner of a wide lens
+        r_u = np.linspace(0.0, r_top, int(1000 * r_top) + 1)
         r_d = r_u * (1 + self.k1 * r_u**2 + self.k2 * r_u**4 + self.k3 * r_u**6)
         falling = np.nonzero(np.diff(r_d) <= 0)[0]
         r_d_max = float(r_d[falling[0]]) if falling.size else float(r_d[-1])
-        if r_d_max < 1.02 * r_corner:
+        radial = any(getattr(self, name) != 0.0 for name in ("k1", "k2", "k3"))
+        if radial and r_d_max < 1.02 * r_corner:
             raise EndoservoError(
                 f"distortion (k1={self.k1}, k2={self.k2}, k3={self.k3}) folds over inside the "
                 f"image (the radial map stops growing at r={r_d_max:.3f} < corner r="
@@ -151,7 +155,8 @@ class CameraMount:
     left and 12 mm above it (the instrument channel sits below-right of the lens, as on a
     flexible endoscope), looking 7 deg down and 8 deg to the right. Over the paper's
     working range the whole bending section and the jaws stay inside the 640x480 frame
-    with at least ~30 px to spare; only the shaft enters from the bottom edge. The view
+    (the centres of their sites keep at least ~27 px from the edges, the rendered jaws
+    ~17 px, at full pitch); only the shaft enters from the bottom edge. The view
     from above keeps the distal links from foreshortening at small pitch, so that a 1 deg
     step of either joint changes pixels of a 100x100 silhouette everywhere in the range.
 
@@ -173,6 +178,15 @@ class CameraMount:
         _check_vec3("position_mm", self.position_mm)
         check_range("tilt_deg", self.tilt_deg, -45.0, 45.0, " deg")
         check_range("pan_deg", self.pan_deg, -45.0, 45.0, " deg")
+
+
+#: Valid range (mm) of each link length that the mismatch scales.
+SCALED_LENGTHS_MM: dict[str, tuple[float, float]] = {
+    "shaft_length_mm": (1.0, 200.0),
+    "pitch_length_mm": (1.0, 100.0),
+    "yaw_length_mm": (1.0, 100.0),
+    "jaw_length_mm": (1.0, 50.0),
+}
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -214,13 +228,11 @@ class InstrumentGeometry:
 
     def __post_init__(self) -> None:
         check_range("diameter_mm", self.diameter_mm, 1.0, 20.0, " mm")
-        check_range("shaft_length_mm", self.shaft_length_mm, 1.0, 200.0, " mm")
-        check_range("pitch_length_mm", self.pitch_length_mm, 1.0, 100.0, " mm")
-        check_range("yaw_length_mm", self.yaw_length_mm, 1.0, 100.0, " mm")
+        for name, (low, high) in SCALED_LENGTHS_MM.items():
+            check_range(name, getattr(self, name), low, high, " mm")
         check_int("pitch_segments", self.pitch_segments, 1, 16)
         check_int("yaw_segments", self.yaw_segments, 1, 16)
         check_range("clevis_length_mm", self.clevis_length_mm, 0.5, 50.0, " mm")
-        check_range("jaw_length_mm", self.jaw_length_mm, 1.0, 50.0, " mm")
         check_range("jaw_opening_deg", self.jaw_opening_deg, 0.0, 90.0, " deg")
 
 
@@ -281,7 +293,9 @@ class CorruptionConfig:
     white_balance_drift
         Amplitude of the slow per-channel white-balance drift (relative gain).
     drift_period_s
-        Period of the exposure and white-balance drifts.
+        Nominal period of the exposure and white-balance drifts. Each of the four
+        channels (exposure, R, G, B) runs at a seeded rate of 0.7-1.3 times the nominal
+        one, so the actual periods lie within ``drift_period_s / 1.3`` to ``/ 0.7``.
     frame_rate_hz
         Frame rate used to turn a frame index into time for the drifts.
     exposure_s
@@ -309,8 +323,9 @@ class CorruptionConfig:
         check_range("exposure_drift", self.exposure_drift, 0.0, 0.9)
         check_range("exposure_jitter", self.exposure_jitter, 0.0, 0.5)
         check_range("white_balance_drift", self.white_balance_drift, 0.0, 0.5)
-        check_positive("drift_period_s", self.drift_period_s)
-        check_positive("frame_rate_hz", self.frame_rate_hz)
+        # bounded below: a period of 1e-320 s would turn the drift phase into NaN
+        check_range("drift_period_s", self.drift_period_s, 0.01, 1e6, " s")
+        check_range("frame_rate_hz", self.frame_rate_hz, 0.1, 10_000.0, " Hz")
         check_range("exposure_s", self.exposure_s, 0.0, 0.5, " s")
         if self.jpeg_quality is not None:
             check_int("jpeg_quality", self.jpeg_quality, 1, 100)
@@ -370,6 +385,17 @@ class SceneConfig:
             if not isinstance(value, cls):
                 raise EndoservoError(f"{name}={value!r} is not a {cls.__name__}")
         check_int("cad_supersample", self.cad_supersample, 1, 4)
+        # The mismatch scales each link by up to 1 ± link_length_fraction: every seed's
+        # "physical" instrument must be a valid one, or some seeds would fail and others not.
+        frac = self.mismatch.link_length_fraction
+        for name, (low, high) in SCALED_LENGTHS_MM.items():
+            length = getattr(self.instrument, name)
+            if length * (1.0 - frac) < low or length * (1.0 + frac) > high:
+                raise EndoservoError(
+                    f"instrument.{name}={length:g} mm with mismatch.link_length_fraction="
+                    f"{frac:g} spans {length * (1 - frac):g} to {length * (1 + frac):g} mm; "
+                    f"valid: within {low:g} to {high:g} mm"
+                )
 
     @classmethod
     def clean(cls, *, distortion: bool = True) -> SceneConfig:

@@ -1,9 +1,11 @@
 """A reusable offscreen MuJoCo render target (headless EGL on the CPU).
 
 This is what ``mujoco.Renderer`` does, written against MuJoCo's public low-level API so
-that one render pass can return both colour and depth (the endoscope needs the image and
-its coverage mask), and so that the image stays in OpenGL's bottom-up row order: the
-lens remap (:mod:`endoservo.scene.lens`) folds the vertical flip in at no cost.
+that one render pass can return colour and, when asked, depth (the renderers take the
+instrument's coverage from the colour pass, which saves the depth readback; the tests
+read depth to check that the two agree), and so that the image stays in OpenGL's
+bottom-up row order: the lens remap (:mod:`endoservo.scene.lens`) folds the vertical
+flip in at no cost.
 
 Segmentation mode sets ``mjRND_SEGMENT`` and ``mjRND_IDCOLOR``, exactly as
 ``mujoco.Renderer.enable_segmentation_rendering`` does: every geom is drawn unlit in a

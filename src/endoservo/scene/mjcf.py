@@ -281,10 +281,19 @@ class InstrumentModel:
         r_cv = np.diag([1.0, -1.0, -1.0]) @ mat.T
         return r_cv, -r_cv @ pos
 
-    def site_positions(self, names: list[str] | None = None) -> np.ndarray:
-        """World positions (metres) of the named sites (all sites if None), shape (N, 3)."""
+    def site_positions(self, names: list[str] | str | None = None) -> np.ndarray:
+        """World positions (metres) of the named sites (all sites if None), shape (N, 3).
+
+        A single name may be given as a string.
+        """
         if names is None:
             return self.data.site_xpos.copy()
+        if isinstance(names, str):
+            names = [names]  # not its characters
+        if not isinstance(names, list | tuple) or not all(isinstance(n, str) for n in names):
+            raise EndoservoError(
+                f"sites={names!r} is not a list of site names; valid: e.g. ['tip']"
+            )
         ids = [mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_SITE, n) for n in names]
         if min(ids, default=0) < 0:  # -1 would silently index the last site
             unknown = [n for n, i in zip(names, ids, strict=True) if i < 0]

@@ -65,6 +65,8 @@ MAX_JOINT_SPEED_DEG_S: float = 5000.0
 #: Largest accepted CAD silhouette side, pixels.
 MAX_CAD_SIDE_PX: int = 2048
 _MAX_CACHED_SIZES = 8
+#: Largest GL canvas side a CAD silhouette may need (px); llvmpipe allows 16384.
+MAX_CANVAS_PX = 8192
 _BLUR_BASE_SITE = "pitch0_site"
 #: Fraction of the (blurred) surroundings that the steel mirrors.
 ENVIRONMENT_REFLECTANCE: float = 0.25
@@ -149,7 +151,19 @@ class CadRenderer(_InstrumentView):
         target = self._targets.get(size)
         if target is None:
             s = self.config.cad_supersample
-            lens = LensMap.build(self.config.camera, (size[0] * s, size[1] * s))
+            calib = self.config.camera
+            out = (size[0] * s, size[1] * s)
+            # LensMap's density is vertical; an output wider than the calibration's aspect
+            # has finer pixels horizontally, and needs the canvas denser by as much
+            pitch_v = calib.height_px / out[1] / calib.fy_px  # tan per output px
+            pitch_u = calib.width_px / out[0] / calib.fx_px
+            lens = LensMap.build(calib, out, density=max(1.0, pitch_v / pitch_u))
+            if max(lens.canvas_size) > MAX_CANVAS_PX:
+                raise EndoservoError(
+                    f"size={size} with cad_supersample={s} needs a {lens.canvas_size[0]}x"
+                    f"{lens.canvas_size[1]} GL canvas; valid: a size (or supersample) whose "
+                    f"canvas fits {MAX_CANVAS_PX} px a side"
+                )
             canvas = GLCanvas(
                 self._model.model, self._model.camera_id, lens.canvas_size, segmentation=True
             )
