@@ -1,6 +1,8 @@
 """Atomic writes and output directories: the file appears whole or not at all, and a bad
 path is a clear error naming it."""
 
+import os
+import stat
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +12,7 @@ from endoservo.errors import EndoservoError
 from endoservo.io import (
     atomic_write,
     ensure_output_dir,
+    read_format_record,
     replace_dir,
     staging_dir,
     write_bytes_atomic,
@@ -183,3 +186,24 @@ def test_json_writes_non_finite_numbers_as_null(tmp_path):
     )
     assert json.loads(path.read_text()) == {"rmse_deg": None, "rows": [1.5, None, [None, 2]]}
     assert "Infinity" not in path.read_text() and "NaN" not in path.read_text()
+
+
+def test_written_files_and_staging_dirs_get_the_usual_mode(tmp_path):
+    old = os.umask(0o022)
+    try:
+        f = write_text_atomic(tmp_path / "x.json", "{}")
+        d = staging_dir(tmp_path, ".s.")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(f.stat().st_mode) == 0o644
+    assert stat.S_IMODE(d.stat().st_mode) == 0o755
+
+
+def test_read_format_record_refuses_another_format_or_version(tmp_path):
+    p = tmp_path / "meta.json"
+    p.write_text('{"format": "endoservo-index", "format_version": 2}')
+    assert read_format_record(p, "endoservo-index", 2, "build it")["format_version"] == 2
+    with pytest.raises(EndoservoError, match="is corrupted: not an endoservo-database file"):
+        read_format_record(p, "endoservo-database", 2, "build it")
+    with pytest.raises(EndoservoError, match="has format_version 2; this endoservo reads 3"):
+        read_format_record(p, "endoservo-index", 3, "build it")

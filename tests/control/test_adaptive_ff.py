@@ -252,3 +252,31 @@ def test_wrong_argument_types_are_named() -> None:
         AdaptiveFeedForwardPID(PIDConfig(), "x")  # type: ignore[arg-type]
     with pytest.raises(EndoservoError, match=r"schedule='x' is not a MultiRateSchedule"):
         VisionPID(PIDConfig(), "x")  # type: ignore[arg-type]
+
+
+def test_half_width_never_goes_below_zero_when_the_pid_pushes_back():
+    cfg = AdaptiveFeedForwardConfig(adaptation_rate_per_s=2.0, velocity_scale_deg_s=10.0)
+    pid = PIDConfig(kp=(0.5,), ki=(0.0,), kd=(0.0,), limit_deg=(20.0,))
+    c = AdaptiveFeedForwardPID(pid, SCHEDULE, cfg)
+    c.command(0, np.array([0.0]))
+    c.command(1, np.array([0.01]))  # moving up: σ = tanh(1) > 0
+    assert c.update(1, np.array([0.01]), np.array([4.01]), 1.0)  # joint ahead: f = -2
+    assert c.pid_correction_deg[0] == pytest.approx(-2.0)
+    assert c.half_width_deg[0] == 0.0  # clipped at 0, not -γ·h·2·tanh(1)
+
+
+def test_adaptive_nan_master_joint_leaves_the_other_joints_velocity_intact():
+    cfg = AdaptiveFeedForwardConfig(initial_half_width_deg=5.0)  # v_s = 20 deg/s
+    ff = AdaptiveFeedForwardPID(PIDConfig(), SCHEDULE, cfg)
+    ref = AdaptiveFeedForwardPID(PIDConfig(), SCHEDULE, cfg)
+    for c in (ff, ref):
+        c.command(0, np.array([0.01, 0.01]))
+    ff.command(1, np.array([np.nan, 0.02]))
+    ref.command(1, np.array([0.01, 0.02]))
+    # joint 2 moved 0.01 deg/tick = 10 deg/s in both: σ = tanh(0.5), not tanh(1)
+    np.testing.assert_allclose(
+        ff.command(2, np.array([0.02, 0.03])),
+        ref.command(2, np.array([0.02, 0.03])),
+        rtol=0,
+        atol=1e-12,
+    )

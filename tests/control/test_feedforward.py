@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -124,3 +126,56 @@ def test_a_nan_master_joint_keeps_its_command_and_spoils_nothing_after():
 def test_wrong_types_and_shapes_are_named(build, match):
     with pytest.raises(EndoservoError, match=match):
         build()
+
+
+def test_model_feedforward_command_hand_computed():
+    ff = ModelFeedForward(TRUE, 0.001, FeedForwardConfig(velocity_scale_deg_s=5.0))
+    ff.reset()
+    d = np.array([0.005, -0.005])  # ±5 deg/s = ±v_s: σ = ±tanh(1)
+    out = ff.command(0, d)
+    exp = (d - np.array([1.0, -0.5])) / np.array([0.8, 0.9]) + np.array([6.0, -9.0]) * math.tanh(1)
+    np.testing.assert_allclose(out, exp, rtol=0, atol=1e-12)
+
+
+def test_model_feedforward_nan_tick_with_unsaturated_velocity():
+    cfg = FeedForwardConfig(velocity_scale_deg_s=2000.0)  # 1 deg/tick -> tanh(0.5)
+    ff, ref = ModelFeedForward(TRUE, 0.001, cfg), ModelFeedForward(TRUE, 0.001, cfg)
+    ff.reset()
+    ref.reset()
+    for c in (ff, ref):
+        c.command(0, np.array([10.0, 5.0]))
+    ff.command(1, np.array([np.nan, 6.0]))
+    ref.command(1, np.array([10.0, 6.0]))
+    np.testing.assert_allclose(
+        ff.command(2, np.array([20.0, 7.0])),
+        ref.command(2, np.array([20.0, 7.0])),
+        rtol=0,
+        atol=1e-12,
+    )
+
+
+def test_identify_discards_the_first_period():
+    from endoservo.experiments.trajectories import reference_sine
+    from endoservo.plant.profiles import load_profile
+    from endoservo.plant.tsm import TendonSheathPlant
+
+    pc = load_profile("paper").plant
+    traj = reference_sine(pc.n_joints, 3)
+    t, d = traj.sample(pc.dt_s)
+    run = TendonSheathPlant(pc, 0.0).simulate(d)
+    expected = fit_backlash(d, run.theta_deg, pc.dt_s, mask=t > traj.period_s)
+    assert ModelFeedForward.identify(pc).model == expected
+
+
+def test_fit_ignores_samples_where_the_output_moves_against_the_command():
+    t, cmd = SineTrajectory(frequency_hz=0.5, periods=3).sample(0.001)
+    out = TRUE.predict(cmd)
+    # append 0.5 s where the output runs backwards (a slipping tendon): 20 deg/s vs -20 deg/s
+    ramp_c = np.linspace(0.0, 10.0, 500)[:, None].repeat(2, 1)
+    ramp_o = np.linspace(5.0, -5.0, 500)[:, None].repeat(2, 1)
+    cmd2, out2 = np.vstack([cmd, ramp_c]), np.vstack([out, ramp_o])
+    mask = np.r_[t > 2.0, np.ones(500, bool)]
+    mask[len(t) - 3 : len(t) + 3] = False  # not the junction
+    fit = fit_backlash(cmd2, out2, 0.001, mask=mask)
+    np.testing.assert_allclose(fit.gain, TRUE.gain, rtol=1e-9)
+    np.testing.assert_allclose(fit.half_width_deg, TRUE.half_width_deg, rtol=1e-9)

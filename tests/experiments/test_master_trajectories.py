@@ -113,3 +113,45 @@ def test_reference_sine_names_a_joint_count_it_has_no_sine_for(n):
 
     with pytest.raises(EndoservoError, match=f"n_joints={n!r}"):
         reference_sine(n)
+
+
+def test_teleop_keeps_its_margin_and_starts_from_the_nearest_range_end():
+    t, th = teleop_trajectory(60.0, 0.001, seed=4)
+    for j, (lo, hi) in enumerate(((-5.0, 50.0), (-50.0, 50.0))):
+        a, b = lo + 0.05 * (hi - lo), hi - 0.05 * (hi - lo)
+        assert th[:, j].min() == pytest.approx(a, abs=1e-9) or th[:, j].min() > a
+        assert th[:, j].min() >= a - 1e-9 and th[:, j].max() <= b + 1e-9
+        assert th[t >= 2.0, j].max() == pytest.approx(b, abs=1e-6)
+    t, th = teleop_trajectory(10.0, 0.001, seed=1, ranges=((10.0, 40.0), (-50.0, 50.0)))
+    assert th[0, 0] == pytest.approx(10.0, abs=1e-3)  # rest: the range end nearest 0
+    assert th[:, 0].min() >= 10.0
+
+
+def test_teleop_refuses_a_degenerate_range_and_three_joints():
+    with pytest.raises(EndoservoError, match="low < high"):
+        teleop_trajectory(5.0, ranges=((10.0, 10.0), (-50.0, 50.0)))
+    with pytest.raises(EndoservoError, match="valid: 1 or 2"):
+        teleop_trajectory(5.0, ranges=((0.0, 1.0),) * 3)
+
+
+def test_master_csv_range_ends_are_valid_and_the_last_tick_is_kept(tmp_path):
+    p = tmp_path / "m.csv"
+    p.write_text("t_s,theta1_deg,theta2_deg\n0,-5,-50\n0.29,50,50\n")
+    t, th = load_master_csv(p, dt_s=0.01)  # 0.29/0.01 = 28.999999999999996
+    assert len(t) == 29 and t[-1] == pytest.approx(0.29)
+    np.testing.assert_allclose(th[-1], [50.0, 50.0])
+
+
+def test_sine_sample_closed_form():
+    tr = SineTrajectory(
+        amplitude_deg=(30.0,), offset_deg=(10.0,), phase_deg=(90.0,), frequency_hz=0.5, periods=3
+    )
+    t, th = tr.sample(0.01)
+    np.testing.assert_allclose(t, 0.01 * np.arange(1, 601))
+    w = np.where(t < 2.0, 0.5 * (1 - np.cos(np.pi * t / 2.0)), 1.0)
+    np.testing.assert_allclose(th[:, 0], w * (10.0 + 30.0 * np.cos(np.pi * t)), atol=1e-12)
+
+
+def test_sine_refuses_a_range_beyond_90():
+    with pytest.raises(EndoservoError, match="reaches 95"):
+        SineTrajectory(amplitude_deg=(50.0,), offset_deg=(45.0,), phase_deg=(0.0,))

@@ -27,11 +27,19 @@ Closed forms (metrics take θ_d = x, θ = y, e = θ_d − θ = x − y):
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from endoservo.errors import EndoservoError
-from endoservo.experiments.metrics import hysteresis_size_deg, loop_area_deg2, loop_width_deg
+from endoservo.experiments.metrics import (
+    check_evaluated_mask,
+    hysteresis_size_deg,
+    loop_area_deg2,
+    loop_width_deg,
+    rmse_deg,
+)
 
 DT_S = 1e-3  # 1 kHz sampling, as the plant's
 PERIODS = 4  # the first is discarded, as by the callers (plant_sweep, closed_loop)
@@ -158,3 +166,57 @@ def test_metrics_refuse_a_non_finite_evaluated_sample_and_non_positive_periods()
             metric(x, y, m)
     with pytest.raises(EndoservoError, match="periods=0"):
         loop_area_deg2(x, play(x, 2.0), m, 0.0)
+
+
+def test_rmse_hand_computed_over_the_masked_samples_only():
+    d = np.zeros(4)
+    a = np.array([1.0, -1.0, 3.0, 100.0])
+    m = np.array([True, True, True, False])
+    assert rmse_deg(d, a, m) == pytest.approx(math.sqrt(11.0 / 3.0), rel=1e-15)
+
+
+def test_an_empty_mask_is_a_named_error():
+    x, _, _ = sine(20.0, 0.5)
+    none = np.zeros(x.shape, bool)
+    for metric in (hysteresis_size_deg, loop_width_deg, rmse_deg):
+        with pytest.raises(EndoservoError, match="select at least one sample"):
+            metric(x, x, none)
+    with pytest.raises(EndoservoError, match="selecting >= 1 tick"):
+        check_evaluated_mask(none, np.arange(x.size))
+
+
+def test_loop_width_averages_the_runs_of_each_branch():
+    # evaluated: 1 period with eps=2, then 2 periods with eps=4 -> mean branch offset
+    # (2 + 4 + 4)/3 on each side, width 2·10/3
+    x, m, _ = sine(20.0, 0.5)
+    y_a = play(x[:4001], 2.0)
+    y = np.concatenate([y_a, play(x[4001:], 4.0, y0=y_a[-1])])
+    assert loop_width_deg(x, y, m) == pytest.approx(20.0 / 3.0, abs=1e-9)
+
+
+def _triangle(n_cycles=3, amp=20):
+    up = np.arange(-amp, amp, 1.0)
+    return np.concatenate([np.tile(np.concatenate([up, -up]), n_cycles), [-amp]])
+
+
+def test_a_step_into_an_unevaluated_sample_is_not_used():
+    x = _triangle()  # 1 deg per sample: every step spans at least one θ_d level
+    y = play(x, 2.0, y0=-22.0)
+    m = np.ones(x.size, bool)
+    m[50] = False
+    y[50] = 1e6
+    assert loop_width_deg(x, y, m) == pytest.approx(4.0, abs=1e-9)
+
+
+def test_loop_width_on_a_staircase_master_with_one_step_runs():
+    up = np.repeat(np.arange(0.0, 21.0), 2)  # 0,0,1,1,...: every run is one step
+    x = np.concatenate([up, up[::-1], up, up[::-1]])
+    assert loop_width_deg(x, play(x, 2.0)) == pytest.approx(4.0, abs=1e-9)
+
+
+def test_samples_outside_the_5_95_percentile_band_are_not_compared():
+    x, m, _ = sine(20.0, 0.5)
+    y = x.copy()
+    falling = np.r_[np.diff(x) < 0, False]
+    y[falling & (x > 0.97 * 20.0)] += 1.0  # a gap only above the top level (0.963 A)
+    assert loop_width_deg(x, y, m) == pytest.approx(0.0, abs=1e-12)

@@ -121,3 +121,25 @@ def test_errors_name_the_value_given_and_refuse_non_numbers():
         motors_from_joint_deg("ten", CFG)
     with pytest.raises(EndoservoError, match=r"theta_cmd_deg=\['1', 'x'\] is not a number"):
         TendonSheathPlant(PlantConfig(), 0.0).step(["1", "x"])
+
+
+def test_joint_range_ends_are_inclusive_and_beyond_is_refused():
+    # ±90° are valid (message: "valid: -90 to 90 deg"); 90.5° is not
+    h = np.radians(90.0) / 2
+    assert wire_length_a_mm(90.0, CFG) == pytest.approx(
+        5 - 3 * np.sin(h) - 3 * np.cos(h), rel=1e-14
+    )
+    wire_length_a_mm(-90.0, CFG)
+    with pytest.raises(EndoservoError, match=r"theta_deg=90\.5 is out of range"):
+        wire_length_a_mm(90.5, CFG)
+
+
+def test_motor_difference_of_exactly_4dK_is_180_deg():
+    # |Δq/K| <= 4d is valid (inclusive): 4·1.5·90 = 540 deg of motor difference -> θ = 180°
+    assert joint_from_motors_deg(540.0, 0.0, CFG) == pytest.approx(180.0, abs=1e-12)
+    assert joint_from_motors_deg(0.0, 540.0, CFG) == pytest.approx(-180.0, abs=1e-12)
+
+
+def test_hole_height_equal_to_radius_is_refused():
+    with pytest.raises(EndoservoError, match="must be smaller than rolling_radius_mm"):
+        KinematicsConfig(rolling_radius_mm=2.5, hole_height_mm=2.5)

@@ -318,3 +318,24 @@ def test_iou_input_checks() -> None:
         iou(np.zeros((4, 4), bool), np.zeros((4, 5), bool))
     with pytest.raises(EndoservoError, match="mask_b is uint8; expected a numpy bool array"):
         iou(np.zeros((4, 4), bool), np.zeros((4, 4), np.uint8))
+
+
+def _frame(mask: np.ndarray, colour: tuple[int, int, int]) -> np.ndarray:
+    """A flat pink frame with ``mask`` painted in ``colour``."""
+    img = np.empty((H, W, 3), np.uint8)
+    img[:] = PINK
+    img[mask] = colour
+    return img
+
+
+def test_holes_are_only_background_that_touches_no_border():
+    bar = np.zeros((H, W), bool)
+    bar[200:280, :] = True  # crosses the frame from the left
+    mask = segment(_frame(bar, GREY), SegmentationConfig(entry_border="left"))
+    assert iou(mask, bar) > 0.99  # the tissue above it touches top/left/right: not a hole
+
+
+def test_a_dark_object_is_not_metal():
+    shaft = np.zeros((H, W), bool)
+    shaft[240:, 280:360] = True
+    assert not segment(_frame(shaft, (10, 10, 10))).any()  # value < min_value
