@@ -15,10 +15,11 @@ the refinement off (the paper's grid angles) and on, and prints
     .venv/bin/python scripts/pose_accuracy_map.py --poses 600 --model DIR
 
 On the default preset, with 300 poses per background (seed 0), the refinement lowers the
-RMSE θ1 / θ2 from 0.92 / 1.20° to 0.66 / 1.02° on colon, from 0.83 / 1.17° to 0.63 /
-1.08° on stomach and from 1.08 / 1.58° to 0.93 / 1.47° on larynx, but raises θ2's p99 on
-stomach (4.06 → 4.40°) and larynx (4.32 → 5.23°): where the nearest render is already
-wrong, the vertex can move the estimate further. About 30 s on 2 cores.
+RMSE θ1 / θ2 from 0.80 / 1.23° to 0.55 / 1.04° on colon, from 0.89 / 1.42° to 0.67 /
+1.36° on stomach and from 0.99 / 1.75° to 0.82 / 1.63° on larynx, and θ2's p99 on all
+three (3.53 / 4.92 / 5.85° → 2.88 / 4.04 / 4.90°), but not always the largest error
+(θ2 on colon: 5.7 → 6.1°): where the nearest render is already wrong, the vertex can
+move the estimate further. About 30 s on 2 cores.
 """
 
 from __future__ import annotations

@@ -185,8 +185,8 @@ class PIDConfig:
         ``None``: no gate, the paper's compensator exactly. The default, 150 °/s, is
         above what the drive allows: an XM430 at 270 °/s through K = 90 °/mm and
         d = 1.5 mm moves a joint at most about 115-125 °/s. On the default Table II it
-        rejects one estimate in all (of a vision-pid-ff trial at 0°; that trial's θ2 is
-        8.5° without the gate, 8.1° with it); with 10 % wild estimates at full
+        rarely fires (no estimate with the current estimator, one with an earlier one);
+        with 10 % wild estimates at full
         confidence it keeps the hysteresis within 1° of the clean loop's, where without
         it the hysteresis grows by 4-6° (``tests/experiments/test_closed_loop_oracle.py``).
     gate_margin_deg
