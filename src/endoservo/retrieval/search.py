@@ -165,11 +165,10 @@ def _check_array(name: str, x: object, width: int | None = None) -> np.ndarray:
         raise EndoservoError(f"{name} is a {type(x).__name__}; expected a numpy array")
     if x.ndim != 2:
         # a 1-D query is one vector (1, D); 1-D labels are one label per row (N, 1)
-        fix = (
-            f"{name}[:, None] for one value per row"
-            if name == "labels"
-            else (f"{name}[None, :] for a single vector")
-        )
+        if name == "labels":
+            fix = f"{name}[:, None] for one value per row"
+        else:
+            fix = f"{name}[None, :] for a single vector"
         hint = f"; use {fix}" if x.ndim == 1 else ""
         raise EndoservoError(f"{name} has shape {x.shape}; expected a 2-D array{hint}")
     if not (np.issubdtype(x.dtype, np.floating) or np.issubdtype(x.dtype, np.integer)):

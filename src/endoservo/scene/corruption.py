@@ -134,10 +134,10 @@ def noise_bank(seed: int, n: int) -> np.ndarray:
     budget; instead each frame takes a window of this bank at an offset drawn uniformly
     from the frame's own generator, so noise is deterministic in ``(seed, frame_index)``.
     With a bank of twice the frame's size there are about 0.92 M offsets, so two frames of
-    one seed share their noise field with probability ~1e-6 (19 pairs among 6000 frames,
-    none of them at the same pose), and frames whose offsets are close share a pattern
-    shifted by a few pixels. Neither matters to the pose estimator, which sees each pose
-    once per database; a seed is one camera, and a new seed gives a new bank.
+    one seed share their noise field with probability ~1e-6 per pair (19 of the 18 M
+    pairs among frames 0-5999 of seed 0), and frames whose offsets are close share a
+    pattern shifted by a few pixels. A database renders each (pose, background) once, so
+    such a pair shows two different poses; a new seed gives a new bank.
     """
     rng = np.random.default_rng([int(seed), 0x62616E6B])  # "bank" stream
     return rng.standard_normal(n, dtype=np.float32)
