@@ -17,19 +17,35 @@ the real estimator's error, which white noise does not model: its pose-dependent
 (``scripts/pose_accuracy_map.py`` prints it per region) and the correlation of
 consecutive frames' errors.
 
+With ``--tune`` it instead repeats the grid search the default gains came from (K_p ×
+K_i, both joints alike, 2 seeds, the worst hysteresis size over the four bends) with
+white noise of θ1 0.55° / θ2 0.9° (the estimator's measured RMS) times each
+``--noise-scale``, and prints the best pairs and the defaults' row at each scale.
+
+With ``--heldout`` it checks the best pairs of that search against the defaults with the
+*real* camera and estimator (the default preset's model) on trajectories no tuning or
+table used: the teleoperation master of seeds 1 and 2 (the README quotes seed 0), at 0°,
+90° and 180° (270° is the plant's limit for every pair), printing the worse of the two
+seeds per bend and joint.
+
     .venv/bin/python scripts/noise_vs_estimator.py                 # about 10 s
     .venv/bin/python scripts/noise_vs_estimator.py --bend-deg 180 --noise-deg 1.5
+    .venv/bin/python scripts/noise_vs_estimator.py --tune          # about 1.5 min
+    .venv/bin/python scripts/noise_vs_estimator.py --heldout       # about 6 min
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
 
 from endoservo.cli.run import LOOP
+from endoservo.control import PIDConfig
 from endoservo.experiments.closed_loop import (
     ClosedLoopConfig,
     closed_loop_metrics,
@@ -59,11 +75,13 @@ class _Estimate:
 
 
 class NoisyTruth:
-    """The plant's true joint angles plus white Gaussian noise (deg), seeded."""
+    """The plant's true joint angles plus white Gaussian noise (deg, per joint), seeded."""
 
-    def __init__(self, plant: TendonSheathPlant, noise_deg: float, seed: int) -> None:
+    def __init__(
+        self, plant: TendonSheathPlant, noise_deg: float | tuple[float, float], seed: int
+    ) -> None:
         self.plant = plant
-        self.noise_deg = noise_deg
+        self.noise_deg = np.asarray(noise_deg, float)
         self.rng = np.random.default_rng(seed)
 
     def estimate(self, frame: np.ndarray) -> _Estimate:
@@ -72,13 +90,18 @@ class NoisyTruth:
         return _Estimate(float(theta[0]), float(theta[1]))
 
 
-def hysteresis_sizes(bend_deg: float, compensator: str, **kw: float) -> list[float]:
+def hysteresis_sizes(
+    bend_deg: float, compensator: str, pid: PIDConfig | None = None, **kw: object
+) -> list[float]:
     """θ1 / θ2 hysteresis size (deg) of one trial on the Table II trajectory."""
     profile = load_profile("paper")
     trajectory = SineTrajectory(periods=LOOP["default"]["periods"])
     plant = TendonSheathPlant(profile.plant, bend_deg)
     config = dataclasses.replace(
-        ClosedLoopConfig(), compensator=compensator, latency_s=kw.get("latency_s", 0.01)
+        ClosedLoopConfig(),
+        compensator=compensator,
+        latency_s=kw.get("latency_s", 0.01),
+        pid=pid or PIDConfig(),
     )
     vision = {}
     if compensator == "vision-pid":
@@ -91,12 +114,105 @@ def hysteresis_sizes(bend_deg: float, compensator: str, **kw: float) -> list[flo
     return [r["hysteresis_size_deg"] for r in rows]
 
 
+#: The estimator's measured RMS error in the Table II trials (θ1, θ2), deg.
+ESTIMATOR_RMS_DEG = (0.55, 0.9)
+BENDS_DEG = (0.0, 90.0, 180.0, 270.0)
+
+
+def _gain_trial(args: tuple[float, float, float, int, float]) -> tuple[tuple, list[float]]:
+    kp, ki, bend, seed, scale = args
+    pid = dataclasses.replace(PIDConfig(), kp=(kp, kp), ki=(ki, ki))
+    noise = tuple(scale * n for n in ESTIMATOR_RMS_DEG)
+    return args, hysteresis_sizes(bend, "vision-pid", pid, noise_deg=noise, seed=seed)
+
+
+def tune(scales: list[float]) -> None:
+    """The default gains' grid search, at the estimator's noise times each scale."""
+    kps, kis = (0.1, 0.3, 0.5, 0.8), (10.0, 16.0, 22.0, 30.0, 40.0)
+    default = PIDConfig()
+    for scale in scales:
+        grid = list(itertools.product(kps, kis, BENDS_DEG, (0, 1), (scale,)))
+        with ProcessPoolExecutor(2) as pool:
+            sizes = dict(pool.map(_gain_trial, grid, chunksize=4))
+        rows = []
+        for kp, ki in itertools.product(kps, kis):
+            per_bend = {
+                b: np.max([sizes[(kp, ki, b, s, scale)] for s in (0, 1)], axis=0) for b in BENDS_DEG
+            }
+            worst = max(float(v.max()) for v in per_bend.values())
+            below_270 = max(float(per_bend[b].max()) for b in BENDS_DEG[:3])
+            rows.append((worst, below_270, kp, ki))
+        noise = " / ".join(f"{scale * n:g}" for n in ESTIMATOR_RMS_DEG)
+        print(f"noise θ1 / θ2 {noise}°: worst hysteresis size over the bends (and below 270°)")
+        for worst, below, kp, ki in sorted(rows)[:5]:
+            print(f"  Kp {kp:<4g} Ki {ki:<4g} /s   {worst:5.2f}  ({below:5.2f})")
+        for worst, below, kp, ki in rows:
+            if (kp, ki) == (default.kp[0], default.ki[0]):
+                print(f"  defaults         {worst:5.2f}  ({below:5.2f})")
+
+
+#: Gains the held-out check compares: the defaults, then the search's best at 1x noise.
+HELDOUT_GAINS = ((0.3, 22.0), (0.8, 30.0), (0.5, 30.0), (0.3, 30.0))
+_ESTIMATOR = None
+
+
+def _load_estimator() -> None:
+    global _ESTIMATOR
+    from endoservo.cli.pose import load_estimator
+
+    _ESTIMATOR, _ = load_estimator(None, "default")
+
+
+def _heldout_trial(args: tuple[float, float, float, int]) -> tuple[tuple, list[float]]:
+    from endoservo.experiments.closed_loop import evaluation_mask
+    from endoservo.experiments.master import teleop_trajectory
+    from endoservo.experiments.table2 import run_trial
+    from endoservo.parallel import torch_threads
+
+    kp, ki, bend, seed = args
+    profile = load_profile("paper")
+    trajectory = teleop_trajectory(35.0, profile.plant.dt_s, seed)
+    pid = dataclasses.replace(PIDConfig(), kp=(kp, kp), ki=(ki, ki))
+    config = dataclasses.replace(ClosedLoopConfig(), compensator="vision-pid", pid=pid, seed=seed)
+    with torch_threads(1):
+        # trial 10 + seed: camera noise that no Table II trial uses
+        res = run_trial(
+            profile.plant, bend, config, trajectory, estimator=_ESTIMATOR, trial=10 + seed
+        )
+    rows = closed_loop_metrics(res, evaluation_mask(res.t_s, min(5.0, 0.2 * res.t_s[-1])))
+    return args, [r["hysteresis_size_deg"] for r in rows]
+
+
+def heldout() -> None:
+    """The candidate gains with the real estimator on teleop masters no tuning used."""
+    bends = BENDS_DEG[:3]
+    grid = [(kp, ki, b, s) for kp, ki in HELDOUT_GAINS for b in bends for s in (1, 2)]
+    with ProcessPoolExecutor(2, initializer=_load_estimator) as pool:
+        sizes = dict(pool.map(_heldout_trial, grid))
+    print("real estimator, teleop seeds 1-2: hysteresis size θ1 / θ2 (worse seed), deg")
+    for kp, ki in HELDOUT_GAINS:
+        cells = [np.max([sizes[(kp, ki, b, s)] for s in (1, 2)], axis=0) for b in bends]
+        pairs = zip(bends, cells, strict=True)
+        text = "   ".join(f"{b:g}°: {c[0]:5.2f} / {c[1]:5.2f}" for b, c in pairs)
+        worst = max(float(c.max()) for c in cells)
+        print(f"  Kp {kp:<4g} Ki {ki:<4g} /s  worst {worst:5.2f}   {text}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--bend-deg", type=float, action="append", default=None)
     parser.add_argument("--noise-deg", type=float, default=0.9)
     parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--tune", action="store_true", help="the gains' grid search")
+    parser.add_argument("--noise-scale", type=float, action="append", default=None)
+    parser.add_argument("--heldout", action="store_true", help="real estimator, teleop")
     args = parser.parse_args()
+    if args.heldout:
+        heldout()
+        return
+    if args.tune:
+        tune(args.noise_scale or [1.0, 2.0])
+        return
 
     def show(label: str, sizes: list[float]) -> None:
         print(f"  {label:<38} {sizes[0]:5.2f} / {sizes[1]:5.2f}")
