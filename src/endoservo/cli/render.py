@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from endoservo.errors import EndoservoError, check_choice, check_finite, check_int, check_range
+from endoservo.errors import EndoservoError, check_choice, check_finite, check_int
 
 from ._common import check_output_file, console, same_file
 
@@ -96,13 +96,10 @@ def render(
     Angles are in degrees; +theta1 moves the tip up in the image, +theta2 to the right.
     The CAD silhouette shows the full 640x480 field of view resized to --size.
     """
-    from endoservo.scene import CadRenderer, EndoscopeRenderer, SceneConfig
-    from endoservo.scene.config import ANGLE_LIMIT_DEG
+    from endoservo.scene import CadRenderer, EndoscopeRenderer, SceneConfig, check_angles
 
     check_choice("--camera", camera, CAMERAS)
-    lim = ANGLE_LIMIT_DEG
-    check_range("--theta1", theta1, -lim, lim, " deg")
-    check_range("--theta2", theta2, -lim, lim, " deg")
+    check_angles(theta1, theta2, names=("--theta1", "--theta2"))
     check_finite("--theta1-vel", theta1_vel)
     check_finite("--theta2-vel", theta2_vel)
     check_int("--frame-index", frame_index, 0)

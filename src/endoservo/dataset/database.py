@@ -536,6 +536,12 @@ def uncovered_theta1(theta1_deg: np.ndarray, splits: tuple[tuple[float, float], 
     return np.asarray(theta1_deg)[~inside]
 
 
+def format_angles(values: np.ndarray, most: int = 6) -> str:
+    """``values`` (deg) for a message: at most ``most`` of them, then a count."""
+    shown = ", ".join(f"{v:g}" for v in values[:most])
+    return shown + (f" and {values.size - most} more" if values.size > most else "")
+
+
 def _pairs(
     db: Database,
     rng: np.random.Generator,
@@ -602,9 +608,9 @@ def paper_datasets(
     gb = db.xb_grid_labels
     outside = np.unique(np.round(uncovered_theta1(gb[:, 0], splits), 6))
     if outside.size:
-        shown = ", ".join(f"{v:g}" for v in outside[:6]) + (" ..." if outside.size > 6 else "")
         raise EndoservoError(
-            f"theta1_splits={theta1_splits!r} leave the grid's theta1 = {shown} deg in no "
+            f"theta1_splits={theta1_splits!r} leave the grid's theta1 = "
+            f"{format_angles(outside)} deg in no "
             "split; valid: splits covering every theta1 of the grid"
         )
     r1, r2 = db.xr_labels[:, 0], db.xr_labels[:, 1]

@@ -60,6 +60,7 @@ from endoservo.dataset.database import (
     PAPER_THETA1_SPLITS,
     Database,
     check_splits,
+    format_angles,
     in_split,
     paper_datasets,
     uncovered_theta1,
@@ -163,12 +164,6 @@ class _GridLine:
         diff = self.features[i - 1 : i + 2] - feature
         sq_dist = np.einsum("ij,ij->i", diff, diff)
         return parabola_vertex_deg(self.angles_deg[i - 1 : i + 2], sq_dist)
-
-
-def _angles(values: np.ndarray, most: int = 6) -> str:
-    """``values`` (deg) for a message: at most ``most`` of them, then a count."""
-    shown = ", ".join(f"{v:g}" for v in values[:most])
-    return shown + (f" and {values.size - most} more" if values.size > most else "")
 
 
 def _check_frame(frame: object) -> np.ndarray:
@@ -291,7 +286,7 @@ class FourNetworkEstimator:
         if outside.size:
             raise EndoservoError(
                 f"theta1_splits={splits} leave the CAD renders at theta1 = "
-                f"{_angles(outside)} deg outside every split; valid: splits covering "
+                f"{format_angles(outside)} deg outside every split; valid: splits covering "
                 f"every theta1 of the database ({t1[0]:g} to {t1[-1]:g} deg)"
             )
         for k, split in enumerate(splits, start=1):
@@ -301,8 +296,8 @@ class FourNetworkEstimator:
             if stray.size or missing.size:
                 raise EndoservoError(
                     f"the theta2_{k} features do not match theta1 split {split}: renders at "
-                    f"theta1 = {_angles(stray) or 'none'} deg lie outside it and "
-                    f"{_angles(missing) or 'none'} deg inside it have none; the splits and "
+                    f"theta1 = {format_angles(stray) or 'none'} deg lie outside it and "
+                    f"{format_angles(missing) or 'none'} deg inside it have none; the splits and "
                     "the features come from different estimators"
                 )
 
@@ -626,7 +621,7 @@ def train_estimator(
     outside = uncovered_theta1(t1, splits)
     if outside.size:
         raise EndoservoError(
-            f"theta1_splits={theta1_splits} leave the database's theta1 = {_angles(outside)} "
+            f"theta1_splits={theta1_splits} leave the database's theta1 = {format_angles(outside)} "
             f"deg outside every split; valid: splits covering {t1[0]:g} to {t1[-1]:g} deg"
         )
     sets = paper_datasets(db, theta1_splits, seed=pair_seed)

@@ -98,13 +98,14 @@ class CameraCalibration:
         corners_x = np.array([-self.cx_px, self.width_px - self.cx_px]) / self.fx_px
         corners_y = np.array([-self.cy_px, self.height_px - self.cy_px]) / self.fy_px
         r_corner = float(np.hypot(np.abs(corners_x).max(), np.abs(corners_y).max()))
-        r_top = max(3.0, 3.0 * r_corner)  # far enough out for the corner of a wide lens
-        r_u = np.linspace(0.0, r_top, int(1000 * r_top) + 1)
-        r_d = r_u * (1 + self.k1 * r_u**2 + self.k2 * r_u**4 + self.k3 * r_u**6)
-        falling = np.nonzero(np.diff(r_d) <= 0)[0]
-        r_d_max = float(r_d[falling[0]]) if falling.size else float(r_d[-1])
-        radial = any(getattr(self, name) != 0.0 for name in ("k1", "k2", "k3"))
-        if radial and r_d_max < 1.02 * r_corner:
+        r_d_max = np.inf
+        if any(getattr(self, name) != 0.0 for name in ("k1", "k2", "k3")):
+            r_top = max(3.0, 3.0 * r_corner)  # far enough out for the corner of a wide lens
+            r_u = np.linspace(0.0, r_top, int(1000 * r_top) + 1)
+            r_d = r_u * (1 + self.k1 * r_u**2 + self.k2 * r_u**4 + self.k3 * r_u**6)
+            falling = np.nonzero(np.diff(r_d) <= 0)[0]
+            r_d_max = float(r_d[falling[0]]) if falling.size else float(r_d[-1])
+        if r_d_max < 1.02 * r_corner:
             raise EndoservoError(
                 f"distortion (k1={self.k1}, k2={self.k2}, k3={self.k3}) folds over inside the "
                 f"image (the radial map stops growing at r={r_d_max:.3f} < corner r="
@@ -406,8 +407,14 @@ class SceneConfig:
         )
 
 
-def check_angles(theta1_deg: float, theta2_deg: float) -> tuple[float, float]:
+def check_angles(
+    theta1_deg: float,
+    theta2_deg: float,
+    names: tuple[str, str] = ("theta1_deg", "theta2_deg"),
+) -> tuple[float, float]:
     """Validate joint angles (degrees) against the accepted range [-90, 90].
+
+    ``names`` are the parameters the messages name (a command passes its options').
 
     Returns
     -------
@@ -416,6 +423,6 @@ def check_angles(theta1_deg: float, theta2_deg: float) -> tuple[float, float]:
     """
     lim = ANGLE_LIMIT_DEG
     return (
-        check_range("theta1_deg", theta1_deg, -lim, lim, " deg"),
-        check_range("theta2_deg", theta2_deg, -lim, lim, " deg"),
+        check_range(names[0], theta1_deg, -lim, lim, " deg"),
+        check_range(names[1], theta2_deg, -lim, lim, " deg"),
     )
