@@ -12,11 +12,17 @@ import torch
 
 from endoservo import parallel
 from endoservo.dataset import Database, DatabaseConfig, build_database
-from endoservo.embedding import SiameseConfig, TrainConfig, load_model, save_model
+from endoservo.embedding import SiameseConfig, TrainConfig, embed_masks, load_model, save_model
 from endoservo.errors import EndoservoError
 from endoservo.estimation import FourNetworkEstimator, PoseEstimate, train_estimator
-from endoservo.estimation.estimator import _GridLine, parabola_vertex_deg, training_jobs
+from endoservo.estimation.estimator import (
+    _GridLine,
+    between_lines_deg,
+    parabola_vertex_deg,
+    training_jobs,
+)
 from endoservo.scene import EndoscopeRenderer
+from endoservo.vision import segment
 
 torch.set_num_threads(1)
 
@@ -85,19 +91,28 @@ def test_estimate_on_grid(
 def test_subgrid_refines_each_angle_within_half_a_step(
     trained: tuple[Database, FourNetworkEstimator, Path],
 ) -> None:
+    """θ1 moves within half a step along its line; θ2 along its line, then across θ1."""
     _, est, _ = trained
     assert est.subgrid  # the default
     grid = with_subgrid(est, False)
     renderer = EndoscopeRenderer(DB_CFG.scene, background="colon", seed=5)
-    moved = 0
+    moved = across = 0
+    half = DB_CFG.step_deg / 2 + 1e-9
     for theta in [(3.0, -27.0), (17.0, 12.0), (33.0, 41.0), (44.0, -6.0)]:
         image = renderer.render(*theta).image
         a, b = grid.estimate(image), est.estimate(image)
-        assert abs(b.theta1_deg - a.theta1_deg) <= DB_CFG.step_deg / 2 + 1e-9
-        assert abs(b.theta2_deg - a.theta2_deg) <= DB_CFG.step_deg / 2 + 1e-9
+        assert abs(b.theta1_deg - a.theta1_deg) <= half
         assert b.confidence == a.confidence  # the retrieval is the same
+        k, key = est.split_of(a.theta1_deg), round(a.theta1_deg, 6)
+        mask = segment(image, est.segmentation, output_shape=(SIZE, SIZE))
+        f2 = embed_masks(est.theta2_nets[k], mask[None])[0]
+        along = est._theta2_lines[k][key].refine(f2, a.theta2_deg)
+        assert abs(along - a.theta2_deg) <= half
+        lines, keys = est._theta2_lines[k], est._theta2_keys[k]
+        assert b.theta2_deg == between_lines_deg(lines, keys, key, b.theta1_deg, f2, along)
         moved += (b.theta1_deg, b.theta2_deg) != (a.theta1_deg, a.theta2_deg)
-    assert moved > 0
+        across += b.theta2_deg != along
+    assert moved > 0 and across > 0
     with pytest.raises(EndoservoError, match="subgrid"):
         with_subgrid(est, "yes")  # type: ignore[arg-type]
 
@@ -394,3 +409,36 @@ def test_pose_benchmark_times_the_estimator_it_is_given(
         "segmentation", "embed_theta1", "search_theta1", "embed_theta2", "search_theta2", "subgrid"
     }  # fmt: skip
     assert out["backends_agree"] and out["repeats"] == 2
+
+
+def _linear_lines(theta1_keys: tuple[float, ...]) -> tuple[dict[float, _GridLine], np.ndarray]:
+    """θ2 lines of an embedding linear in both angles, f = θ2·u + θ1·v + 1, u·v ≠ 0."""
+    u, v = np.array([1.0, 0.0, 0.0]), np.array([0.3, 1.0, 0.0])
+    theta2 = np.arange(-6.0, 6.1, 2.0)
+    lines = {t1: _GridLine.of(theta2, theta2[:, None] * u + t1 * v + 1.0) for t1 in theta1_keys}
+    return lines, np.array(sorted(lines))
+
+
+def test_between_lines_is_exact_for_a_linear_embedding() -> None:
+    """Read on the line at θ1 = a alone, θ2 takes the bias (θ1 − a)·u·v/|u|²; it is linear
+    in θ1, so interpolating the two bracketing lines' readings cancels it exactly."""
+    lines, keys = _linear_lines((0.0, 2.0, 4.0))
+    feature = 1.3 * np.array([1.0, 0.0, 0.0]) + 0.7 * np.array([0.3, 1.0, 0.0]) + 1.0
+    on_key = lines[0.0].nearest_deg(feature)
+    assert on_key == pytest.approx(1.3 + 0.7 * 0.3, abs=1e-12)  # the single line's bias
+    assert lines[2.0].nearest_deg(feature) == pytest.approx(1.3 - 1.3 * 0.3, abs=1e-12)
+    between = between_lines_deg(lines, keys, 0.0, 0.7, feature, on_key)
+    assert between == pytest.approx(1.3, abs=1e-12)
+    # from the other side (the refined θ1 below the line at 2) the same answer
+    feature = 1.3 * np.array([1.0, 0.0, 0.0]) + 1.6 * np.array([0.3, 1.0, 0.0]) + 1.0
+    on_key = lines[2.0].nearest_deg(feature)
+    assert between_lines_deg(lines, keys, 2.0, 1.6, feature, on_key) == pytest.approx(1.3)
+
+
+def test_between_lines_keeps_the_reading_without_a_bracketing_line() -> None:
+    lines, keys = _linear_lines((0.0, 2.0))
+    f = np.array([1.0, 0.0, 0.0]) + 1.0
+    assert between_lines_deg(lines, keys, 0.0, 0.0, f, 0.25) == 0.25  # on the line
+    assert between_lines_deg(lines, keys, 0.0, -0.4, f, 0.25) == 0.25  # no line below 0
+    assert between_lines_deg(lines, keys, 2.0, 2.5, f, 0.25) == 0.25  # none above 2
+    assert between_lines_deg(lines, keys, 0.0, 2.5, f, 0.25) == 0.25  # past the neighbour
