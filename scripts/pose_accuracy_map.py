@@ -14,12 +14,13 @@ the refinement off (the paper's grid angles) and on, and prints
     .venv/bin/python scripts/pose_accuracy_map.py                  # default preset's model
     .venv/bin/python scripts/pose_accuracy_map.py --poses 600 --model DIR
 
-On the default preset, with 300 poses per background (seed 0), the refinement lowers the
-RMSE θ1 / θ2 from 0.80 / 1.23° to 0.55 / 1.04° on colon, from 0.89 / 1.42° to 0.67 /
-1.36° on stomach and from 0.99 / 1.75° to 0.82 / 1.63° on larynx, and θ2's p99 on all
-three (3.53 / 4.92 / 5.85° → 2.88 / 4.04 / 4.90°), but not always the largest error
-(θ2 on colon: 5.7 → 6.1°): where the nearest render is already wrong, the vertex can
-move the estimate further. About 30 s on 2 cores.
+On the default preset, with 300 poses per background (seed 0), the refinement (along
+the grid lines, then θ2 across θ1) lowers the RMSE θ1 / θ2 from 0.84 / 1.21° to
+0.58 / 1.03° on colon, from 0.90 / 1.51° to 0.71 / 1.39° on stomach and from
+1.11 / 1.73° to 0.93 / 1.55° on larynx, and θ2's p99 on all three (3.43 / 6.02 / 5.39°
+→ 2.48 / 5.05 / 4.59°), but not always the largest error (θ2 on colon: 5.7 → 6.2°):
+where the nearest render is already wrong, the vertex can move the estimate further.
+About 30 s on 2 cores.
 """
 
 from __future__ import annotations

@@ -29,9 +29,11 @@ exact where a single line is not (``tests/estimation/test_estimator.py``). At th
 of a split's lines the single reading is kept.
 
 The retrieval and the confidence are unchanged by either step. On the default preset,
-over 200 static poses per background uniform over Table I's ranges, the refinement
-along the lines takes θ2's RMSE from 1.23 to 1.04° on colon, and the step across θ1
-from 0.96 to 0.91° on colon, 1.00 to 0.95° on stomach and 1.57 to 1.51° on larynx.
+over 300 static poses per background uniform over Table I's ranges
+(``scripts/pose_accuracy_map.py``), the refinement along the lines takes θ1 / θ2's RMSE
+on colon from 0.84 / 1.21° to 0.58 / 1.04°, and the step across θ1 takes θ2's from
+1.04 to 1.03° on colon, 1.40 to 1.39° on stomach and 1.61 to 1.55° on larynx (its p99
+from 2.74 / 5.05 / 5.16° to 2.48 / 5.05 / 4.59°).
 
 Confidence
 ----------
