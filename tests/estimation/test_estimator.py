@@ -442,3 +442,5 @@ def test_between_lines_keeps_the_reading_without_a_bracketing_line() -> None:
     assert between_lines_deg(lines, keys, 0.0, -0.4, f, 0.25) == 0.25  # no line below 0
     assert between_lines_deg(lines, keys, 2.0, 2.5, f, 0.25) == 0.25  # none above 2
     assert between_lines_deg(lines, keys, 0.0, 2.5, f, 0.25) == 0.25  # past the neighbour
+    assert between_lines_deg(lines, keys, 1.0, 0.5, f, 0.25) == 0.25  # 1 is not a line
+    assert between_lines_deg(lines, keys, 3.0, 2.5, f, 0.25) == 0.25  # nor is 3

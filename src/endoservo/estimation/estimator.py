@@ -217,13 +217,16 @@ def between_lines_deg(
     float
         ``(1 − w)·theta2_deg + w·θ2_n``, with θ2_n read on the neighbouring line on the
         side of ``theta1_deg`` and ``w`` the fraction of the way to it, deg;
-        ``theta2_deg`` when ``theta1_deg`` is on the line or the line has no neighbour
-        on that side.
+        ``theta2_deg`` when ``theta1_deg`` is on the line, ``key_deg`` is not one of the
+        keys, or the line has no neighbour on that side.
     """
     offset = theta1_deg - key_deg
+    n = theta1_keys_deg.size
     i = int(np.searchsorted(theta1_keys_deg, key_deg - _EPS))
     j = i + 1 if offset > 0.0 else i - 1
-    if abs(offset) < _EPS or not 0 <= j < theta1_keys_deg.size:
+    if abs(offset) < _EPS or i >= n or abs(theta1_keys_deg[i] - key_deg) > _EPS:
+        return theta2_deg
+    if not 0 <= j < n:
         return theta2_deg
     other = float(theta1_keys_deg[j])
     w = offset / (other - key_deg)
