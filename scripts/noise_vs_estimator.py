@@ -24,14 +24,15 @@ white noise of θ1 0.55° / θ2 0.9° (the estimator's measured RMS) times each
 
 With ``--heldout`` it checks the best pairs of that search against the defaults with the
 *real* camera and estimator (the default preset's model) on trajectories no tuning or
-table used: the teleoperation master of seeds 1 and 2 (the README quotes seed 0), at 0°,
-90° and 180° (270° is the plant's limit for every pair), printing the worse of the two
-seeds per bend and joint.
+table used: the teleoperation master of seeds 1 and 2 (the README quotes seed 0; repeat
+``--heldout-seed N`` for others), at 0°, 90° and 180° (270° is the plant's limit for
+every pair), printing the worst seed per bend and joint.
 
     .venv/bin/python scripts/noise_vs_estimator.py                 # about 10 s
     .venv/bin/python scripts/noise_vs_estimator.py --bend-deg 180 --noise-deg 1.5
     .venv/bin/python scripts/noise_vs_estimator.py --tune          # about 1.5 min
     .venv/bin/python scripts/noise_vs_estimator.py --heldout       # about 6 min
+    .venv/bin/python scripts/noise_vs_estimator.py --heldout --heldout-seed 3 --heldout-seed 4
 """
 
 from __future__ import annotations
@@ -183,15 +184,16 @@ def _heldout_trial(args: tuple[float, float, float, int]) -> tuple[tuple, list[f
     return args, [r["hysteresis_size_deg"] for r in rows]
 
 
-def heldout() -> None:
+def heldout(seeds: tuple[int, ...] = (1, 2)) -> None:
     """The candidate gains with the real estimator on teleop masters no tuning used."""
     bends = BENDS_DEG[:3]
-    grid = [(kp, ki, b, s) for kp, ki in HELDOUT_GAINS for b in bends for s in (1, 2)]
+    grid = [(kp, ki, b, s) for kp, ki in HELDOUT_GAINS for b in bends for s in seeds]
     with ProcessPoolExecutor(2, initializer=_load_estimator) as pool:
         sizes = dict(pool.map(_heldout_trial, grid))
-    print("real estimator, teleop seeds 1-2: hysteresis size θ1 / θ2 (worse seed), deg")
+    names = ", ".join(str(s) for s in seeds)
+    print(f"real estimator, teleop seeds {names}: hysteresis size θ1 / θ2 (worst seed), deg")
     for kp, ki in HELDOUT_GAINS:
-        cells = [np.max([sizes[(kp, ki, b, s)] for s in (1, 2)], axis=0) for b in bends]
+        cells = [np.max([sizes[(kp, ki, b, s)] for s in seeds], axis=0) for b in bends]
         pairs = zip(bends, cells, strict=True)
         text = "   ".join(f"{b:g}°: {c[0]:5.2f} / {c[1]:5.2f}" for b, c in pairs)
         worst = max(float(c.max()) for c in cells)
@@ -206,9 +208,16 @@ def main() -> None:
     parser.add_argument("--tune", action="store_true", help="the gains' grid search")
     parser.add_argument("--noise-scale", type=float, action="append", default=None)
     parser.add_argument("--heldout", action="store_true", help="real estimator, teleop")
+    parser.add_argument(
+        "--heldout-seed", type=int, action="append", default=None,
+        help="teleop master seed of --heldout (repeat; default 1 and 2; 0 is the README's)",
+    )  # fmt: skip
     args = parser.parse_args()
     if args.heldout:
-        heldout()
+        seeds = tuple(args.heldout_seed or (1, 2))
+        if any(s < 1 for s in seeds):
+            parser.error(f"--heldout-seed={min(seeds)}: valid: seeds >= 1 (0 is the README's)")
+        heldout(seeds)
         return
     if args.tune:
         tune(args.noise_scale or [1.0, 2.0])
