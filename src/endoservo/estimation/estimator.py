@@ -224,9 +224,7 @@ def between_lines_deg(
     n = theta1_keys_deg.size
     i = int(np.searchsorted(theta1_keys_deg, key_deg - _EPS))
     j = i + 1 if offset > 0.0 else i - 1
-    if abs(offset) < _EPS or i >= n or abs(theta1_keys_deg[i] - key_deg) > _EPS:
-        return theta2_deg
-    if not 0 <= j < n:
+    if abs(offset) < _EPS or i >= n or abs(theta1_keys_deg[i] - key_deg) > _EPS or not 0 <= j < n:
         return theta2_deg
     other = float(theta1_keys_deg[j])
     w = offset / (other - key_deg)
