@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from endoservo.io import write_text_atomic
+from endoservo.numerics import PINNED_KERNELS
 
 PAPER_POSE = {
     ("sine", 1): 2.11,
@@ -78,6 +79,34 @@ def pose_lines(rows: Sequence[dict[str, Any]]) -> list[str]:
         paper = PAPER_POSE.get((r["case"], r["joint"]))
         out.append([r["case"], r["background"], f"θ{r['joint']}", _f(r["rmse_deg"]), _f(paper)])
     return _table(["case", "background", "joint", "RMSE (°)", "paper (°)"], out)
+
+
+def reproducibility_lines(results: dict[str, Any]) -> list[str]:
+    """What another machine compares to get this run's numbers: the trained weights'
+    SHA-256 (first 12 hex digits) and the CPU kernels torch ran (``endoservo.numerics``).
+    Empty for results that hold neither."""
+    digests, numerics = results.get("model_sha256"), results.get("numerics")
+    if not digests and not numerics:
+        return []
+    lines = [
+        "## Reproducibility",
+        "",
+        "Another machine should give these numbers when it trains weights with these hashes "
+        "and runs these kernels. Other hashes point at training; the same hashes with other "
+        'numbers point at the estimates (see "Across machines" in the README).',
+        "",
+    ]
+    if digests:
+        rows = [[name, f"`{sha[:12]}`"] for name, sha in digests.items()]
+        lines += _table(["file", "SHA-256"], rows)
+    if numerics:
+        pins = ", ".join(f"`{k}={numerics.get(k)}`" for k in (*PINNED_KERNELS, "MKL_CBWR"))
+        lines += [
+            f"CPU `{numerics.get('cpu')}`, torch {numerics.get('torch')} with "
+            f"{numerics.get('torch_cpu_capability')} kernels; {pins}.",
+            "",
+        ]
+    return lines
 
 
 def write_report(
@@ -156,4 +185,5 @@ def write_report(
     loops = [(n, f) for n, f in fig.items() if n.startswith("loop_")]
     if loops:
         lines += ["## Open-loop plant", ""] + [f"![{n}]({f})" for n, f in loops] + [""]
+    lines += reproducibility_lines(results)
     return write_text_atomic(out_dir / "report.md", "\n".join(lines))

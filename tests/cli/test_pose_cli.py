@@ -1,6 +1,7 @@
 """The pose commands on the quick preset, as a user runs them (one model per test session)."""
 
 import json
+import pathlib
 
 import cv2
 import numpy as np
@@ -222,6 +223,17 @@ def test_run_quick_writes_the_documented_results_and_reuses_them(cache, tmp_path
         data = np.genfromtxt(path, delimiter=",", names=True)
         assert np.isfinite(data["theta1_c_deg"]).all() and np.isfinite(data["theta2_c_deg"]).all()
     assert json.loads((out / "config.json").read_text())["source"] == source_hash()
+    # what a second machine compares: the trained weights, and the kernels that ran
+    record = json.loads((pathlib.Path(results["model"]) / "estimator.json").read_text())
+    assert results["model_sha256"] == {
+        **dict(zip(record["nets"], record["nets_sha256"], strict=True)),
+        "features": record["features_sha256"],
+    }
+    import torch
+
+    numerics = results["numerics"]
+    assert numerics["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
+    assert numerics["torch"] == torch.__version__
     # the saved config is a loop config: feeding it back gives the loop that ran
     assert load_loop_config(out / "config.json") == ClosedLoopConfig()
     assert (out / "report.md").is_file() and (out / "fig8.png").is_file()

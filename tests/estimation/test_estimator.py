@@ -14,7 +14,12 @@ from endoservo import parallel
 from endoservo.dataset import Database, DatabaseConfig, build_database
 from endoservo.embedding import SiameseConfig, TrainConfig, embed_masks, load_model, save_model
 from endoservo.errors import EndoservoError
-from endoservo.estimation import FourNetworkEstimator, PoseEstimate, train_estimator
+from endoservo.estimation import (
+    FourNetworkEstimator,
+    PoseEstimate,
+    saved_sha256,
+    train_estimator,
+)
 from endoservo.estimation.estimator import (
     _GridLine,
     between_lines_deg,
@@ -260,6 +265,47 @@ def test_save_load_roundtrip(
     del meta["subgrid"]  # a model saved before the refinement existed loads with it on
     (tmp_path / "est" / "estimator.json").write_text(json.dumps(meta))
     assert FourNetworkEstimator.load(tmp_path / "est").subgrid
+
+
+def test_saved_sha256_names_each_net_and_the_features(
+    trained: tuple[Database, FourNetworkEstimator, Path], tmp_path: Path
+) -> None:
+    import hashlib
+
+    d = tmp_path / "est"
+    trained[1].save(d)
+    names = ["theta1", "theta2_1", "theta2_2", "theta2_3"]
+    want = {n: json.loads((d / n / "model.json").read_text())["weights_sha256"] for n in names}
+    want["features"] = hashlib.sha256((d / "features.safetensors").read_bytes()).hexdigest()
+    assert saved_sha256(d) == want
+    assert len(set(want.values())) == 5  # four different nets
+    # a changed net is a changed hash: the digest follows the weights, not the config
+    net = trained[1].theta2_nets[0]
+    changed = type(net)(net.config)
+    changed.load_state_dict(net.state_dict())
+    with torch.no_grad():
+        next(changed.parameters()).add_(1e-6)
+    other = FourNetworkEstimator(
+        trained[1].theta1_net,
+        [changed, *trained[1].theta2_nets[1:]],
+        None,
+        None,
+        theta1_splits=trained[1].theta1_splits,
+        margin=trained[1].margin,
+        segmentation=trained[1].segmentation,
+        index=trained[1].index_backend,
+        _features=trained[1].features,
+    )
+    other.save(tmp_path / "other")
+    moved = {k for k, v in saved_sha256(tmp_path / "other").items() if v != want[k]}
+    assert moved == {"theta2_1"}
+    record = json.loads((d / "estimator.json").read_text())
+    del record["nets_sha256"]
+    (d / "estimator.json").write_text(json.dumps(record))
+    with pytest.raises(EndoservoError, match=r"no SHA-256 per net \(nets_sha256=None\)"):
+        saved_sha256(d)
+    with pytest.raises(EndoservoError, match="not a saved estimator"):
+        saved_sha256(tmp_path / "nothing")
 
 
 def test_load_missing_or_corrupt(

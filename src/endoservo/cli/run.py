@@ -193,11 +193,13 @@ def run(
     """Run the main job: pose model, Fig. 7, Table II and Fig. 8, into OUT."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from endoservo.estimation import saved_sha256
     from endoservo.experiments.closed_loop import COMPENSATORS
     from endoservo.experiments.pose_eval import evaluate_segmentation
     from endoservo.experiments.presets import cache_root, ensure_model, get_preset, preset_summary
     from endoservo.experiments.table2 import rmse_reduction, run_table2
     from endoservo.experiments.trajectories import SineTrajectory
+    from endoservo.numerics import numerics_fingerprint
     from endoservo.plant.config import config_to_dict
     from endoservo.plots.fig8 import plot_fig8
     from endoservo.report import write_report
@@ -222,6 +224,8 @@ def run(
         "loop": loop,
         "closed_loop": config_to_dict(base),
         "trajectory": config_to_dict(traj),
+        # the kernels decide the last bits of every vision result (endoservo.numerics)
+        "numerics": numerics_fingerprint(),
     }
     key = hashlib.sha256(json.dumps(config, sort_keys=True, default=str).encode()).hexdigest()
     cached = cache_root() / "runs" / key[:16]
@@ -286,6 +290,8 @@ def run(
             "preset": preset,
             "profile": prof.name,
             "model": str(model_path),
+            "model_sha256": saved_sha256(model_path),
+            "numerics": config["numerics"],
             "trials": loop["trials"],
             "table2": table.rows,
             "table2_trials": table.trial_rows,

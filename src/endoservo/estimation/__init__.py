@@ -2,14 +2,22 @@
 
 ``train_estimator(db, ...)`` trains N_theta1 and N_theta2^1..3 on the Table I datasets;
 ``FourNetworkEstimator.estimate(frame)`` returns a :class:`PoseEstimate`;
-``save`` / ``FourNetworkEstimator.load`` store it as safetensors + JSON.
+``save`` / ``FourNetworkEstimator.load`` store it as safetensors + JSON, and
+``saved_sha256`` reads the hashes of a saved one.
 """
 
 from endoservo.estimation.estimator import (
     ESTIMATOR_FORMAT,
     FourNetworkEstimator,
     PoseEstimate,
+    saved_sha256,
     train_estimator,
 )
 
-__all__ = ["ESTIMATOR_FORMAT", "FourNetworkEstimator", "PoseEstimate", "train_estimator"]
+__all__ = [
+    "ESTIMATOR_FORMAT",
+    "FourNetworkEstimator",
+    "PoseEstimate",
+    "saved_sha256",
+    "train_estimator",
+]

@@ -597,6 +597,40 @@ class FourNetworkEstimator:
             raise EndoservoError(f"{directory} is corrupted ({exc!r})") from None
 
 
+def saved_sha256(path_dir: str | Path) -> dict[str, str]:
+    """The SHA-256 of each net's weights and of the CAD features of a saved estimator.
+
+    Read from its ``estimator.json``, which :meth:`FourNetworkEstimator.load` checks the
+    files against. Two machines that trained a preset into the same weights give the
+    same hashes, so ``results.json`` carries them.
+
+    Returns
+    -------
+    dict[str, str]
+        ``{"theta1": ..., "theta2_1": ..., ..., "features": ...}``, 64 hex digits each.
+
+    Raises
+    ------
+    EndoservoError
+        If ``estimator.json`` is missing, of another format, or has no hash per net.
+    """
+    meta = Path(path_dir) / _META
+    record = read_format_record(meta, ESTIMATOR_FORMAT, _FORMAT_VERSION, "not a saved estimator")
+    names, hashes = record.get("nets"), record.get("nets_sha256")
+    features = record.get("features_sha256")
+    if (
+        not isinstance(names, list)
+        or not isinstance(hashes, list)
+        or len(names) != len(hashes)
+        or not all(isinstance(x, str) for x in [*names, *hashes, features])
+    ):
+        raise EndoservoError(
+            f"{meta} has no SHA-256 per net (nets_sha256={hashes!r}); valid: one hash per "
+            "net and features_sha256, as save() writes them"
+        )
+    return {**dict(zip(names, hashes, strict=True)), "features": features}
+
+
 def training_jobs(train_config: TrainConfig, n_nets: int) -> int:
     """How many of ``n_nets`` networks to train at once (:func:`~endoservo.parallel.
     worker_count` with ``train_config.num_threads`` threads each): 2 on a 2-core machine
