@@ -8,9 +8,9 @@ torch chooses its CPU kernels when it runs, from the instruction sets the CPU ha
 
 Kernels of different vector widths sum in different orders. So the same seeded training
 run gives weights that differ in their last bits between, say, an AVX2 and an AVX-512
-machine. The closed loop then magnifies the difference: one commit gave Table II vision
-cells up to 1.6 deg apart on two machines, while every cell without vision agreed to the
-last digit.
+machine. The closed loop then magnifies the difference. This is the likely reason why one
+commit gave Table II vision cells up to 1.6 deg apart on two machines, while every cell
+without vision agreed to the last digit.
 
 What was measured on this project's 2-core AVX2 target (AMD EPYC):
 
@@ -19,25 +19,27 @@ What was measured on this project's 2-core AVX2 target (AMD EPYC):
   ``MKL_CBWR=COMPATIBLE`` than with the libraries' own choice.
 * Mesa llvmpipe's ``LP_NATIVE_VECTOR_WIDTH=128`` changed neither of the two frames
   compared (one endoscope frame, one CAD render).
-* Any ``MKL_CBWR`` at all changed the default model's estimates, by about 1e-6 deg. That
-  alone moved Table II vision cells by up to 2 deg: a near-tie between two renders
-  breaks the other way, and the loop carries it on.
+* Every ``MKL_CBWR`` branch tried (``AUTO``, ``AVX2``, ``AVX512``, ``COMPATIBLE`` and
+  others) changed the default model's estimates, by about 1e-6 deg. With ``AVX2`` that
+  alone moved Table II vision cells by up to 2 deg. Presumably a tiny difference flips a
+  discrete outcome (a mask pixel, a nearest render, the moment the friction lets go),
+  and the loop carries it on.
 
 :func:`pin_cpu_kernels` therefore caps ATen and oneDNN at AVX2 (:data:`PINNED_KERNELS`).
 It runs when :mod:`endoservo` is imported, and it sets only variables the user has not
 set. On an AVX2 CPU the pins are what the libraries choose anyway: with and without them
 the short training run gave the same weights, and the default model gave the same
-Table II and Fig. 7 to the last digit. On an AVX-512 CPU they
-should give the AVX2 machine's kernels; this is untested, since no AVX-512 machine was
-at hand. The pins are set only on x86-64 Linux CPUs that report ``avx2`` and ``fma``:
+Table II and Fig. 7 to the last digit. On an AVX-512 CPU they should give the AVX2
+machine's kernels; this is untested, since no AVX-512 machine was at hand. The pins are
+set only on x86-64 Linux CPUs that report ``avx2`` and ``fma``:
 torch does not check ``ATEN_CPU_CAPABILITY`` against the hardware, and a CPU without
 AVX2 would stop on an illegal instruction.
 
 MKL is not pinned. Intel documents ``MKL_CBWR=AVX2`` as reproducible only on Intel CPUs
 (others run MKL's automatic branch). ``MKL_CBWR=COMPATIBLE`` is the branch meant to
-agree across vendors, but it changes every vision number here and made each network's
-embedding about 0.8 ms slower (``endoservo bench pose``). A user who needs two vendors'
-machines to agree can set it on both.
+agree across vendors, but here it changed the trained weights and the estimates, and
+made each network's embedding about 0.8 ms slower (``endoservo bench pose``). A user who
+needs two vendors' machines to agree can set it on both.
 
 The pins act only if they are set before torch runs its first operation. A script that
 computes with torch before it imports endoservo runs unpinned. So

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -270,8 +271,6 @@ def test_save_load_roundtrip(
 def test_saved_sha256_names_each_net_and_the_features(
     trained: tuple[Database, FourNetworkEstimator, Path], tmp_path: Path
 ) -> None:
-    import hashlib
-
     d = tmp_path / "est"
     trained[1].save(d)
     names = ["theta1", "theta2_1", "theta2_2", "theta2_3"]
