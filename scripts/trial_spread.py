@@ -23,7 +23,7 @@ Usage (from the repository root, after ``make run`` has built the model)::
     .venv/bin/python scripts/trial_spread.py                      # 8 trials, ~10 min, 2 cores
     .venv/bin/python scripts/trial_spread.py --trials 4 --bend 180 --compensator vision-pid-ff
 
-It writes the per-trial rows to ``runs/trial_spread/rows.json``.
+It writes the per-trial rows to ``runs/trial_spread/<compensator>/rows.json``.
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def main() -> None:
         jobs=jobs,
     )
     rows = table.trial_rows
-    write_json_atomic(OUT / "rows.json", rows)
+    write_json_atomic(OUT / args.compensator / "rows.json", rows)
     for bend, joint in itertools.product(bends, (1, 2)):
         cell = sorted(
             (r for r in rows if r["sheath_deg"] == bend and r["joint"] == joint),
