@@ -87,3 +87,32 @@ def test_the_fingerprint_reports_the_kernels_torch_uses() -> None:
     names = [*PINNED_KERNELS, "MKL_CBWR"]
     assert {k: fp[k] for k in names} == {k: os.environ.get(k) for k in names}
     assert isinstance(fp["avx512"], bool)
+
+
+def _kernels_here(context: None, i: int, *, emit: object) -> dict[str, object]:
+    """This process's pid, ATen kernels and pin variables (a run_tasks task)."""
+    import torch
+
+    return {
+        "pid": os.getpid(),
+        "capability": torch.backends.cpu.get_cpu_capability(),
+        **{k: os.environ.get(k) for k in PINNED_KERNELS},
+    }
+
+
+def test_spawned_workers_run_the_kernels_of_the_parent() -> None:
+    """The Table II trials and the training run in spawned workers: they must be pinned
+    exactly as the process that started them."""
+    import torch
+
+    from endoservo.parallel import run_tasks
+
+    got: dict[int, dict[str, object]] = {}
+    run_tasks(_kernels_here, [(0,), (1,)], context=None, jobs=2, on_done=got.__setitem__)
+    assert len(got) == 2 and os.getpid() not in {g["pid"] for g in got.values()}
+    parent = {
+        "capability": torch.backends.cpu.get_cpu_capability(),
+        **{k: os.environ.get(k) for k in PINNED_KERNELS},
+    }
+    for g in got.values():
+        assert {k: v for k, v in g.items() if k != "pid"} == parent
