@@ -9,7 +9,13 @@ from pathlib import Path
 
 import pytest
 
-from endoservo.numerics import PINNED_KERNELS, cpu_flags, numerics_fingerprint, pin_cpu_kernels
+from endoservo.numerics import (
+    KERNEL_VARIABLES,
+    PINNED_KERNELS,
+    cpu_flags,
+    numerics_fingerprint,
+    pin_cpu_kernels,
+)
 
 AVX2 = frozenset({"sse4_2", "avx", "avx2", "fma"})
 
@@ -84,8 +90,8 @@ def test_the_fingerprint_reports_the_kernels_torch_uses() -> None:
     fp = numerics_fingerprint()
     assert fp["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
     assert fp["torch"] == torch.__version__
-    names = [*PINNED_KERNELS, "MKL_CBWR"]
-    assert {k: fp[k] for k in names} == {k: os.environ.get(k) for k in names}
+    want = {k: os.environ.get(k) for k in KERNEL_VARIABLES}
+    assert {k: fp[k] for k in KERNEL_VARIABLES} == want
     assert isinstance(fp["avx512"], bool)
 
 

@@ -57,6 +57,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "KERNEL_VARIABLES",
     "PINNED_KERNELS",
     "cpu_flags",
     "numerics_fingerprint",
@@ -68,8 +69,8 @@ PINNED_KERNELS: dict[str, str] = {
     "ATEN_CPU_CAPABILITY": "avx2",
     "ONEDNN_MAX_CPU_ISA": "AVX2",
 }
-#: What the fingerprint reports: the pins, and MKL's branch (see the module docstring).
-_REPORTED = (*PINNED_KERNELS, "MKL_CBWR")
+#: The variables the fingerprint reports: the pins, and MKL's branch (see above).
+KERNEL_VARIABLES: tuple[str, ...] = (*PINNED_KERNELS, "MKL_CBWR")
 #: CPU flags that every pinned kernel needs.
 _REQUIRED_FLAGS = frozenset({"avx2", "fma"})
 _X86_64 = frozenset({"x86_64", "amd64"})
@@ -155,5 +156,5 @@ def numerics_fingerprint() -> dict[str, Any]:
         "python": sys.version.split()[0],
         "torch": torch.__version__,
         "torch_cpu_capability": torch.backends.cpu.get_cpu_capability(),
-        **{name: os.environ.get(name) for name in _REPORTED},
+        **{name: os.environ.get(name) for name in KERNEL_VARIABLES},
     }

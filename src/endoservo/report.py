@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from endoservo.io import write_text_atomic
-from endoservo.numerics import PINNED_KERNELS
+from endoservo.numerics import KERNEL_VARIABLES
 
 PAPER_POSE = {
     ("sine", 1): 2.11,
@@ -100,7 +100,7 @@ def reproducibility_lines(results: dict[str, Any]) -> list[str]:
         rows = [[name, f"`{sha[:12]}`"] for name, sha in digests.items()]
         lines += _table(["file", "SHA-256"], rows)
     if numerics:
-        pins = ", ".join(f"`{k}={numerics.get(k)}`" for k in (*PINNED_KERNELS, "MKL_CBWR"))
+        pins = ", ".join(f"`{k}={numerics.get(k)}`" for k in KERNEL_VARIABLES)
         lines += [
             f"CPU `{numerics.get('cpu')}`, torch {numerics.get('torch')} with "
             f"{numerics.get('torch_cpu_capability')} kernels; {pins}.",
