@@ -128,6 +128,39 @@ def test_small_parts_are_dropped_by_the_minimum_region_fraction() -> None:
     assert not dropped[blob].any() and dropped[shaft].mean() > 0.99
 
 
+def test_a_mostly_non_grey_region_grown_from_a_grey_seed_is_dropped() -> None:
+    """``min_grey_fraction``: a grey disc inside a dark patch stippled with grey pixels.
+
+    Built on the working grid (128 x 96, then each pixel a 5 x 5 block), so the working
+    image is exact. Every dark pixel lies within ``bg_margin_px`` of a grey dot, so none
+    is sure background; the stipple is all edges, so it has no core; and dark metal-free
+    pixels have a low saturation, so the saturation watershed floods the whole patch from
+    the disc's seed. The region is then about 17 % grey (after the blur): dropped by the
+    default 0.5, kept with 0.
+    """
+    h_s, w_s = H // 5, W // 5
+    yy, xx = np.mgrid[:h_s, :w_s]
+    shaft = np.zeros((h_s, w_s), bool)
+    shaft[40:, 15:40] = True
+    patch = np.zeros((h_s, w_s), bool)
+    patch[30:, 70:120] = True
+    small = _flat(PINK, h_s, w_s)
+    small[shaft] = GREY
+    small[patch] = (25, 22, 24)
+    small[patch & (yy % 3 == 0) & (xx % 3 == 0)] = GREY
+    small[(yy - 70) ** 2 + (xx - 95) ** 2 <= 7**2] = GREY
+    frame = np.kron(small, np.ones((5, 5, 1), np.uint8))
+
+    def block(m: np.ndarray) -> np.ndarray:
+        return np.kron(m, np.ones((5, 5), bool)).astype(bool)
+
+    big_shaft, big_patch = block(shaft), block(patch)
+    dropped = segment(frame)
+    assert iou(dropped, big_shaft) > GRID_RECT_IOU and not dropped[big_patch].any()
+    kept = segment(frame, SegmentationConfig(min_grey_fraction=0.0))
+    assert kept[big_patch].mean() > 0.9 and kept[big_shaft].mean() > 0.99
+
+
 def test_skeleton_markers_rescue_rendered_frames_the_cores_miss() -> None:
     """On rendered colon frames some poses give no core at all (the mask would be empty);
     the ridge of the distance map still seeds them."""
