@@ -8,12 +8,16 @@ import numpy as np
 import pytest
 
 from endoservo.control import (
+    AdaptiveFeedForwardPID,
     BacklashModel,
     FeedForwardConfig,
     JointLimits,
     ModelFeedForward,
     NoCompensation,
+    PIDConfig,
+    VisionPID,
     fit_backlash,
+    make_schedule,
 )
 from endoservo.errors import EndoservoError
 from endoservo.experiments.trajectories import SineTrajectory
@@ -81,7 +85,10 @@ def test_fit_rejects_a_record_that_does_not_move_both_ways():
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [({"gain": (0.0, 1.0)}, "gain"), ({"half_width_deg": (-1.0, 1.0)}, "half_width_deg"),
-     ({"offset_deg": (1.0,)}, "one value per joint")],
+     ({"offset_deg": (1.0,)}, r"offset_deg=\(1.0,\) has 1 values; valid: as many as gain"),
+     # a scalar failed in len() with a raw TypeError
+     ({"gain": 1.0}, r"gain=1.0 must be a tuple with one number per joint"),
+     ({"half_width_deg": "1"}, r"half_width_deg='1' must be a tuple")],
 )  # fmt: skip
 def test_invalid_backlash_model_is_rejected(kwargs, match):
     base = {"gain": (1.0, 1.0), "half_width_deg": (1.0, 1.0), "offset_deg": (0.0, 0.0)}
@@ -126,6 +133,24 @@ def test_a_nan_master_joint_keeps_its_command_and_spoils_nothing_after():
 def test_wrong_types_and_shapes_are_named(build, match):
     with pytest.raises(EndoservoError, match=match):
         build()
+
+
+@pytest.mark.parametrize(
+    "build",
+    [lambda: NoCompensation(2), lambda: ModelFeedForward(TRUE, DT_S),
+     lambda: VisionPID(PIDConfig(), make_schedule(1000.0, 30.0, 0.01)),
+     lambda: AdaptiveFeedForwardPID(PIDConfig(), make_schedule(1000.0, 30.0, 0.01))],
+)  # fmt: skip
+def test_every_compensator_refuses_a_theta_d_of_the_wrong_shape(build):
+    # a scalar broadcast silently to both joints; a wrong length failed inside NumPy
+    comp = build()
+    comp.reset()
+    for bad, shape in ((10.0, r"\(\)"), (np.zeros(3), r"\(3,\)"), (np.zeros((1, 2)), r"\(1, 2\)")):
+        with pytest.raises(
+            EndoservoError, match=rf"theta_d_deg has shape {shape}; expected \(2,\)"
+        ):
+            comp.command(0, bad)
+    assert np.isfinite(comp.command(0, np.array([10.0, -5.0]))).all()
 
 
 def test_model_feedforward_command_hand_computed():

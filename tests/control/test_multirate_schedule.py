@@ -62,7 +62,10 @@ def test_measured_latency_is_capped_before_the_next_capture():
         ({"control_rate_hz": 0.0}, "control_rate_hz"),
         ({"control_rate_hz": -1000.0}, "control_rate_hz"),
         ({"latency_s": 0.033}, "latency_s"),
-        ({"latency_s": 0.1}, "one frame"),
+        ({"latency_s": 0.1}, "one short of a frame period"),
+        # the message's bound is the one applied: 0.0321 s rounds up to 33 ticks
+        ({"latency_s": 0.0321}, r"valid: 0 <= latency_s <= 0\.032 s \(32 control ticks"),
+        ({"latency_s": True}, "latency_s=True is not a number"),
         ({"latency_s": -0.001}, "latency_s"),
         ({"latency_s": float("inf")}, "latency_s"),
     ],

@@ -13,6 +13,7 @@ from endoservo.errors import EndoservoError
 from endoservo.experiments.closed_loop import (
     ClosedLoopConfig,
     build_compensator,
+    check_trajectory,
     closed_loop_metrics,
     evaluation_mask,
     run_closed_loop,
@@ -137,6 +138,20 @@ def test_invalid_runs_are_rejected(plant):
         closed_loop_metrics(res, np.ones(3, bool))
 
 
+def test_the_sampling_check_does_not_loosen_with_the_length(plant):
+    # a tolerance that grew with t[-1] passed a 2 ms (and a 1.5 ms) trajectory for this
+    # 1 ms plant once it was over 1000 s long: it would have run two times too fast
+    n = 800_000
+    zeros = np.zeros((n, 2))
+    for dt_s in (0.002, 0.0015, 0.00101):
+        with pytest.raises(EndoservoError, match="not sampled"):
+            check_trajectory((dt_s * np.arange(1, n + 1), zeros), plant)
+    # the plant's own grid passes at that length, and so does a float64 linspace of it
+    t, _ = check_trajectory((0.001 * np.arange(1, n + 1), zeros), plant)
+    assert t[-1] == pytest.approx(800.0)
+    check_trajectory((np.linspace(0.001, 800.0, n), zeros), plant)
+
+
 @pytest.mark.parametrize("compensator", ["vision-pid", "encoder-pid-30hz", "model-ff"])
 def test_segmented_run_equals_the_tick_by_tick_loop(plant, compensator):
     """The runner advances the plant a segment at a time; the result must be the loop of
@@ -245,3 +260,21 @@ def test_a_trial_films_from_its_own_frame_offset(monkeypatch):
             table2.run_trial(load_profile("paper").plant, 0.0, config, SineTrajectory(periods=2),
                              estimator=object(), trial=trial)  # fmt: skip
     assert seen == [trial_frame_offset(0) + 3, trial_frame_offset(4) + 3] == [200_003, 1_200_003]
+
+
+@pytest.mark.parametrize(
+    ("bends", "comps", "trials", "match"),
+    [((90.0,), ("none",), 0, r"trials=0 is out of range"),  # gave an empty Table II
+     ((90.0,), ("none",), 2.0, r"trials=2.0"),  # a raw TypeError from range()
+     ((90.0,), ("none",), True, r"trials=True"),  # ran as one trial
+     ((90.0, 90.0), ("none",), 1, r"bends_deg=\[90.0, 90.0\] is invalid; valid: at least"),
+     ((90.0,), ("none", "none"), 1, r"compensators=\['none', 'none'\] is invalid"),
+     ((), ("none",), 1, r"bends_deg=\[\] is invalid"),
+     ((-10.0,), ("none",), 1, r"bends_deg=-10"),
+     ((90.0,), ("pid",), 1, r"compensator='pid'")],
+)  # fmt: skip
+def test_table2_refuses_bad_cells_before_running_any(plant, bends, comps, trials, match):
+    from endoservo.experiments.table2 import run_table2
+
+    with pytest.raises(EndoservoError, match=match):
+        run_table2(plant.config, bends, comps, trials, ClosedLoopConfig(), SineTrajectory())

@@ -53,6 +53,7 @@ from endoservo.control.compensator import (
     MultiRateSchedule,
     PIDConfig,
     VisionPID,
+    check_theta_d,
     clamp_command,
 )
 from endoservo.errors import EndoservoError, check_range
@@ -213,6 +214,7 @@ class AdaptiveFeedForwardPID:
         self, tick: int, theta_d_deg: FloatArray, out: FloatArray | None = None
     ) -> FloatArray:
         """θ_c = θ_d + clip(f + ε̂·σ(θ̇_d)), clamped to the joint limits (never NaN)."""
+        check_theta_d(theta_d_deg, self.n_joints)
         if out is None:
             out = np.empty(self.n_joints)
         d = np.asarray(theta_d_deg, dtype=np.float64)

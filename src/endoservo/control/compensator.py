@@ -88,7 +88,7 @@ MIN_VISION_RATE_HZ = 0.1
 ANTI_WINDUP = ("conditional", "back-calculation", "none")
 
 
-def _per_joint(
+def per_joint(
     name: str, values: tuple[float, ...], n: int | None = None, like: str | None = None
 ) -> tuple[float, ...]:
     """``values`` as floats, one per joint; ``n`` values when given (those of field ``like``)."""
@@ -98,6 +98,10 @@ def _per_joint(
         if any(isinstance(v, NOT_NUMBERS) for v in values):
             raise TypeError("a string or boolean is not a number")  # float() would take it
         vals = tuple(float(v) for v in values)
+    except OverflowError:  # an int too large for a float (10**400 from a JSON file)
+        raise EndoservoError(
+            f"{name}={values!r} holds a number too large for a float; valid: finite numbers"
+        ) from None
     except (TypeError, ValueError):
         raise EndoservoError(
             f"{name}={values!r} must be a tuple with one number per joint"
@@ -127,8 +131,8 @@ class JointLimits:
     high_deg: tuple[float, ...] = (HARD_LIMIT_DEG, HARD_LIMIT_DEG)
 
     def __post_init__(self) -> None:
-        lo = _per_joint("low_deg", self.low_deg)
-        hi = _per_joint("high_deg", self.high_deg, len(lo), "low_deg")
+        lo = per_joint("low_deg", self.low_deg)
+        hi = per_joint("high_deg", self.high_deg, len(lo), "low_deg")
         for a, b in zip(lo, hi, strict=True):
             check_range("low_deg", a, -HARD_LIMIT_DEG, HARD_LIMIT_DEG, " deg")
             check_range("high_deg", b, -HARD_LIMIT_DEG, HARD_LIMIT_DEG, " deg")
@@ -220,11 +224,11 @@ class PIDConfig:
     joint_limits: JointLimits | None = None
 
     def __post_init__(self) -> None:
-        kp = _per_joint("kp", self.kp)
+        kp = per_joint("kp", self.kp)
         n = len(kp)
-        ki = _per_joint("ki", self.ki, n, "kp")
-        kd = _per_joint("kd", self.kd, n, "kp")
-        lim = _per_joint("limit_deg", self.limit_deg, n, "kp")
+        ki = per_joint("ki", self.ki, n, "kp")
+        kd = per_joint("kd", self.kd, n, "kp")
+        lim = per_joint("limit_deg", self.limit_deg, n, "kp")
         for name, vals in (("kp", kp), ("ki", ki), ("kd", kd)):
             for v in vals:
                 check_range(name, v, 0.0, 1e4)
@@ -371,8 +375,9 @@ def make_schedule(
     ticks = math.ceil(lat * control - 1e-9)
     if lat < 0.0 or ticks >= period:
         raise EndoservoError(
-            f"latency_s={latency_s!r} is out of range; valid: 0 <= latency_s < one frame "
-            f"period ({period / control:.4g} s = {period} ticks)"
+            f"latency_s={latency_s!r} is out of range; valid: 0 <= latency_s <= "
+            f"{(period - 1) / control:.4g} s ({period - 1} control ticks, one short of a "
+            f"frame period of {period})"
         )
     return MultiRateSchedule(
         control_rate_hz=control,
@@ -564,10 +569,7 @@ class VisionPID:
             Whether the estimate was accepted.
         """
         n = self._n
-        if np.shape(theta_d_deg) != (n,):
-            raise EndoservoError(
-                f"theta_d_deg has shape {np.shape(theta_d_deg)}; expected ({n},), one per joint"
-            )
+        check_theta_d(theta_d_deg, n)
         if measurement_deg is None or not confidence >= self._min_conf:
             return self._reject(tick)
         if np.shape(measurement_deg) != (n,):
@@ -630,10 +632,20 @@ class VisionPID:
         limit, so that the output is always finite (a trial's master trajectory is
         checked finite before it starts).
         """
+        check_theta_d(theta_d_deg, self._n)
         if out is None:
             out = np.empty(self.n_joints)
         np.add(theta_d_deg, self._f, out=out)
         return clamp_command(out, self._lo, self._hi, self._last_cmd)
+
+
+def check_theta_d(theta_d_deg: FloatArray, n_joints: int) -> None:
+    """Raise unless θ_d has shape ``(n_joints,)``: a scalar would broadcast to every
+    joint, and a wrong length fail inside NumPy. Cheap enough for every tick."""
+    if np.shape(theta_d_deg) != (n_joints,):
+        raise EndoservoError(
+            f"theta_d_deg has shape {np.shape(theta_d_deg)}; expected ({n_joints},), one per joint"
+        )
 
 
 def clamp_command(out: FloatArray, lo: FloatArray, hi: FloatArray, last: FloatArray) -> FloatArray:

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from endoservo.control.compensator import JointLimits, clamp_command
+from endoservo.control.compensator import JointLimits, check_theta_d, clamp_command, per_joint
 from endoservo.errors import EndoservoError, check_int, check_positive, check_range
 from endoservo.experiments.trajectories import SineTrajectory, reference_sine
 from endoservo.plant.config import PlantConfig, check_sheath_bend_deg
@@ -124,6 +124,7 @@ class NoCompensation(_OpenLoop):
         self, tick: int, theta_d_deg: FloatArray, out: FloatArray | None = None
     ) -> FloatArray:
         """θ_c = θ_d, clamped."""
+        check_theta_d(theta_d_deg, self._n)
         if out is None:
             out = np.empty(self._n)
         out[:] = theta_d_deg
@@ -149,9 +150,13 @@ class BacklashModel:
     offset_deg: tuple[float, ...]
 
     def __post_init__(self) -> None:
-        n = len(self.gain)
-        if n == 0 or len(self.half_width_deg) != n or len(self.offset_deg) != n:
-            raise EndoservoError("gain, half_width_deg and offset_deg need one value per joint")
+        gain = per_joint("gain", self.gain)
+        n = len(gain)
+        half = per_joint("half_width_deg", self.half_width_deg, n, "gain")
+        offset = per_joint("offset_deg", self.offset_deg, n, "gain")
+        object.__setattr__(self, "gain", gain)
+        object.__setattr__(self, "half_width_deg", half)
+        object.__setattr__(self, "offset_deg", offset)
         for g in self.gain:
             check_range("gain", g, 1e-3, 1e3)
         for e in self.half_width_deg:
@@ -355,6 +360,7 @@ class ModelFeedForward(_OpenLoop):
         for NaN, its joint limit for ±inf) and keeps its f and its previous θ_d, so that
         the next finite θ_d is inverted as if that tick had not happened.
         """
+        check_theta_d(theta_d_deg, self.n_joints)
         if out is None:
             out = np.empty(self.n_joints)
         d = np.asarray(theta_d_deg, dtype=np.float64)

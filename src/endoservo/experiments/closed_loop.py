@@ -167,6 +167,11 @@ class ClosedLoopConfig:
         check_int("seed", self.seed, 0)
         check_int("progress_every_ticks", self.progress_every_ticks, 1)
 
+    def _fixed_latency_s(self) -> float:
+        """The configured latency (s), 0 for a measured one. Not ``latency_s or 0.0``,
+        which would read ``False`` as 0 before :func:`make_schedule` could refuse it."""
+        return 0.0 if self.latency_s is None else self.latency_s
+
     def schedule(self) -> MultiRateSchedule:
         """The schedule of the compensator's measurements (vision schedule if it has none)."""
         c, v = self.control_rate_hz, self.vision_rate_hz
@@ -174,7 +179,7 @@ class ClosedLoopConfig:
             return make_schedule(c, c, 0.0)
         if self.compensator == "encoder-pid-30hz":
             return make_schedule(c, v, 0.0)
-        return make_schedule(c, v, self.latency_s or 0.0)
+        return make_schedule(c, v, self._fixed_latency_s())
 
     def feedback_pid(self) -> PIDConfig | None:
         """The gains (and the limit on f) of the compensator; ``None`` for none / model-ff."""
@@ -189,7 +194,7 @@ class ClosedLoopConfig:
 
     def vision_schedule(self) -> MultiRateSchedule:
         """The camera's schedule (with the configured latency)."""
-        return make_schedule(self.control_rate_hz, self.vision_rate_hz, self.latency_s or 0.0)
+        return make_schedule(self.control_rate_hz, self.vision_rate_hz, self._fixed_latency_s())
 
     def check_control_rate(self, dt_s: float) -> None:
         """Raise unless the control rate is the plant's, ``1 / dt_s``."""
@@ -440,7 +445,9 @@ def check_trajectory(trajectory: Any, plant: Plant) -> tuple[FloatArray, FloatAr
         raise EndoservoError("trajectory contains NaN or infinity; valid: finite values")
     if np.abs(d).max() > 90.0:
         raise EndoservoError(f"theta_d_deg reaches {np.abs(d).max():g}; valid: -90 to 90 deg")
-    if len(t) > 1 and np.max(np.abs(np.diff(t) - plant.dt_s)) > 1e-6 * max(1.0, t[-1]):
+    # every step within 0.1 % of a tick: a tolerance that grew with t[-1] instead let a
+    # trajectory sampled at 2 ms pass for a 1 ms plant once it was over 1000 s long
+    if len(t) > 1 and np.max(np.abs(np.diff(t) - plant.dt_s)) > 1e-3 * plant.dt_s:
         raise EndoservoError(
             f"trajectory t_s is not sampled at the plant's dt_s={plant.dt_s:g} s; resample it"
         )

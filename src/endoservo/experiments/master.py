@@ -37,8 +37,10 @@ MASTER_CSV_COLUMNS = ("t_s", "theta1_deg", "theta2_deg")
 def _check_ranges(ranges: Sequence[Sequence[float]]) -> list[tuple[float, float]]:
     try:
         out = [(float(lo), float(hi)) for lo, hi in ranges]
-    except (TypeError, ValueError):
-        raise EndoservoError(f"ranges={ranges!r} must be ((low, high) per joint) in deg") from None
+    except (TypeError, ValueError, OverflowError):
+        raise EndoservoError(
+            f"ranges={ranges!r} must be ((low, high) per joint) in deg, finite numbers"
+        ) from None
     if not 1 <= len(out) <= 2:
         raise EndoservoError(f"ranges has {len(out)} joints; valid: 1 or 2")
     for j, (lo, hi) in enumerate(out):

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from endoservo.errors import check_int
+from endoservo.errors import EndoservoError, check_int
 from endoservo.experiments.closed_loop import (
     VISION_COMPENSATORS,
     ClosedLoopConfig,
@@ -36,7 +36,7 @@ from endoservo.experiments.closed_loop import (
 from endoservo.experiments.sensors import SimulatedCamera, trial_frame_offset
 from endoservo.experiments.trajectories import SineTrajectory
 from endoservo.parallel import LOOP_TORCH_THREADS, run_tasks, torch_threads
-from endoservo.plant.config import PlantConfig
+from endoservo.plant.config import PlantConfig, check_sheath_bend_deg
 from endoservo.plant.tsm import TendonSheathPlant
 from endoservo.scene import EndoscopeRenderer, SceneConfig
 
@@ -219,8 +219,16 @@ def run_table2(
     latency does.
     """
     check_int("jobs", jobs, 1)
+    check_int("trials", trials, 1)
+    bends = [check_sheath_bend_deg(b, "bends_deg") for b in bends_deg]
+    for name, values in (("bends_deg", bends), ("compensators", list(compensators))):
+        if not values or len(set(values)) != len(values):
+            # a repeat would count its cell's trials twice and overwrite its example
+            raise EndoservoError(
+                f"{name}={values!r} is invalid; valid: at least one value, none repeated"
+            )
     cells: list[tuple[float, str, int, ClosedLoopConfig]] = []
-    for bend in bends_deg:
+    for bend in bends:
         for comp in compensators:
             cfg = dataclasses.replace(base, compensator=comp, observe_vision=False)
             runs = trials if comp in VISION_COMPENSATORS else 1
