@@ -117,6 +117,17 @@ def test_l2_penalty_counts_conv_kernels_and_has_a_gradient() -> None:
 def test_l2_penalty_refuses_negative_alpha() -> None:
     with pytest.raises(EndoservoError, match=r"alpha=-0.1 is out of range; valid: a finite"):
         l2_penalty(nn.Linear(1, 1), -0.1)
+    # these two failed inside torch (a shape RuntimeError, an AttributeError)
+    with pytest.raises(EndoservoError, match=r"model is a str; expected a torch nn.Module"):
+        l2_penalty("x", 0.1)  # type: ignore[arg-type]
+
+
+def test_pair_distance_is_eq_14_and_checks_its_inputs() -> None:
+    assert pair_distance(F1, F2).tolist() == pytest.approx([5.0, 0.6, 2.0, 1e-6], abs=1e-6)
+    with pytest.raises(EndoservoError, match=r"f1 has shape \(4, 2\) and f2 \(3, 2\)"):
+        pair_distance(F1, F2[:3])
+    with pytest.raises(EndoservoError, match="f2 is a list; expected a torch tensor"):
+        pair_distance(F1, [[0.0, 0.0]])  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize(

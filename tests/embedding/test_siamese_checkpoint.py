@@ -199,6 +199,9 @@ def test_save_checks_its_inputs(tmp_path: Path) -> None:
         save_model(tmp_path, model, SMALL, {"grid": np.arange(3)})
     with pytest.raises(EndoservoError, match="model is a Linear; expected SiameseNet"):
         save_model(tmp_path, torch.nn.Linear(1, 1), SMALL)  # type: ignore[arg-type]
+    # a float64 model saved, and load_model then refused it as an "architecture mismatch"
+    with pytest.raises(EndoservoError, match=r"model holds \['torch.float64'\] tensors; valid"):
+        save_model(tmp_path, SiameseNet(SMALL).double())
     assert not (tmp_path / "model.json").exists()
 
 

@@ -153,8 +153,12 @@ def test_forward_checks_its_inputs() -> None:
     good = torch.zeros(2, 1, 32, 32)
     with pytest.raises(EndoservoError, match=r"x2 has shape \(2, 1, 30, 30\); expected"):
         net(good, torch.zeros(2, 1, 30, 30))
-    with pytest.raises(EndoservoError, match=r"x has dtype torch\.int64; expected a float"):
+    with pytest.raises(EndoservoError, match=r"x has dtype torch\.int64; expected torch\.float32"):
         net.embed(torch.zeros(2, 1, 32, 32, dtype=torch.int64))
+    # a float64 batch failed inside torch's conv ("Input type (double) and bias type ...")
+    with pytest.raises(EndoservoError, match=r"x1 has dtype torch\.float64; expected torch\.fl"):
+        net(good.double(), good)
+    assert net.double().embed(good.double()).dtype == torch.float64  # the weights' dtype
 
 
 def test_masks_to_tensor() -> None:

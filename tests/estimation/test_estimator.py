@@ -28,7 +28,7 @@ from endoservo.estimation.estimator import (
     training_jobs,
 )
 from endoservo.scene import EndoscopeRenderer
-from endoservo.vision import segment
+from endoservo.vision import SegmentationConfig, segment
 
 torch.set_num_threads(1)
 
@@ -186,6 +186,23 @@ def test_save_onto_a_file_is_a_clear_error(
             trained[1].save(target)
 
 
+def test_segmentation_is_checked_and_numpy_numbers_save(
+    trained: tuple[Database, FourNetworkEstimator, Path], tmp_path: Path
+) -> None:
+    """A dict for ``segmentation`` failed in ``save``, after it had removed the previous
+    record; so did a NumPy scalar in the config (not JSON). Now the first is refused at
+    construction and the second saves as a number."""
+    _, est, _ = trained
+    fields = dict(theta1_splits=est.theta1_splits, _features=est.features)
+    with pytest.raises(EndoservoError, match=r"segmentation=\{'work_width': 160\} is not a"):
+        FourNetworkEstimator(est.theta1_net, est.theta2_nets, None, None,
+                             segmentation={"work_width": 160}, **fields)  # fmt: skip
+    cfg = SegmentationConfig(edge_threshold=np.float32(40.0))
+    FourNetworkEstimator(est.theta1_net, est.theta2_nets, None, None,
+                         segmentation=cfg, **fields).save(tmp_path / "np")  # fmt: skip
+    assert FourNetworkEstimator.load(tmp_path / "np").segmentation.edge_threshold == 40.0
+
+
 @pytest.mark.parametrize(
     "angles", [(0.0, 2.0, 4.0), (-2.0, 0.0, 2.0), (0.0, 1.0, 3.0), (10.0, 12.5, 13.0)]
 )
@@ -205,6 +222,9 @@ def test_parabola_vertex_degenerate_cases() -> None:
     assert parabola_vertex_deg(x, np.array([1.0, 0.0, -1.0])) == 2.0  # collinear
     assert parabola_vertex_deg(x, np.array([0.0, 1.0, 0.0])) == 2.0  # opens downwards
     assert parabola_vertex_deg(x, np.array([np.nan, 0.0, 1.0])) == 2.0
+    # one distance overflowed float32: den = -inf passes the convexity test, x = inf/inf
+    assert parabola_vertex_deg(x, np.array([np.inf, 1.0, 2.0])) == 2.0
+    assert parabola_vertex_deg(x, np.array([2.0, 1.0, np.inf])) == 2.0
     # the middle is not the nearest (an approximate search): clipped to the half-step
     assert parabola_vertex_deg(x, (x - 3.6) ** 2) == 3.0
 

@@ -81,6 +81,27 @@ def test_a_corrupt_cached_model_names_the_directory_to_delete(raced, tmp_path: P
         ensure_model(QUICK, tmp_path, progress=False)
 
 
+def test_a_model_directory_without_its_record_is_replaced(raced, tmp_path: Path, monkeypatch):
+    """An interrupted save leaves the directory without ``estimator.json``: the rename
+    onto it failed (ENOTEMPTY) on every later run, which retrained and failed again."""
+    root, est, target, _, _ = raced
+    shutil.copytree(root / "databases", tmp_path / "databases")  # no database rebuild
+    broken = model_dir(QUICK, tmp_path)
+    shutil.copytree(target, broken)
+    (broken / "estimator.json").unlink()
+    (broken / "stale.txt").write_text("left by the interrupted save")
+    monkeypatch.setattr(presets, "train_estimator", lambda *a, **k: est)  # no training
+    _, where, built = ensure_model(QUICK, tmp_path, progress=False)
+    assert built and where == broken and (broken / "estimator.json").is_file()
+    assert not (broken / "stale.txt").exists()  # the whole directory was replaced
+    assert [p.name for p in tmp_path.joinpath("models").iterdir()] == [broken.name]
+    reloaded, _, built_again = ensure_model(QUICK, tmp_path, progress=False)
+    assert not built_again
+    for a, b in zip(reloaded.theta1_net.state_dict().values(),
+                    est.theta1_net.state_dict().values(), strict=True):  # fmt: skip
+        assert torch.equal(a, b)
+
+
 def test_an_unwritable_model_cache_is_refused_before_the_database_and_training(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -215,6 +215,19 @@ def test_save_and_load_round_trip(tmp_path: Path) -> None:
     assert (record["size"], record["dim"], record["label_dim"]) == (200, 16, 2)
 
 
+def test_the_index_keeps_its_own_copy_of_the_features(tmp_path: Path) -> None:
+    # a float32 C array was kept as a view: editing it afterwards changed what
+    # save_index wrote, though the (copied) tree still answered with the old rows
+    features, labels = _data(20, 4, seed=7)
+    index = make_index("kdtree").build(features, labels)
+    assert not np.shares_memory(index.features, features)
+    q = features[3:4].copy()
+    features[3] += 100.0
+    index.save(tmp_path / "db", {})
+    loaded, _ = load_index(tmp_path / "db")
+    assert index.query(q).indices[0, 0] == loaded.query(q).indices[0, 0] == 3
+
+
 def test_bad_index_files_are_refused(tmp_path: Path) -> None:
     features, labels = _data(20, 4, seed=0)
     with pytest.raises(EndoservoError, match="cannot save an empty index"):

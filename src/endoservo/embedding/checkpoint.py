@@ -217,11 +217,19 @@ def save_model(
         json.dumps(metadata)
     except (TypeError, ValueError) as exc:
         raise EndoservoError(f"metadata is not JSON-serialisable: {exc}") from None
+    state = model.state_dict()  # batch norm's counters are int64: only floats must match
+    odd = {
+        str(t.dtype) for t in state.values() if t.is_floating_point() and t.dtype != torch.float32
+    }
+    if odd:  # load_model builds float32 nets and refuses any other dtype
+        raise EndoservoError(
+            f"model holds {sorted(odd)} tensors; valid: float32 (call model.float() first)"
+        )
     directory = Path(path_dir)
     arch = architecture_hash(config)
     sha = save_tensors(
         directory / _WEIGHTS,
-        dict(model.state_dict()),
+        dict(state),
         {"format": MODEL_FORMAT, "architecture_hash": arch},
     )
     record = {

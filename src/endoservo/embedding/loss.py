@@ -26,12 +26,13 @@ _EPS = 1e-12  # keeps sqrt differentiable at d = 0 (gradient 0 there)
 
 def pair_distance(f1: torch.Tensor, f2: torch.Tensor) -> torch.Tensor:
     """Euclidean distance d of each pair (Eq. 14): (N, D), (N, D) -> (N,)."""
+    _check_features(f1, f2)
     d2 = (f1 - f2).pow(2).sum(dim=1)
     return torch.sqrt(torch.clamp(d2, min=_EPS))
 
 
-def _check(f1: torch.Tensor, f2: torch.Tensor, y: torch.Tensor) -> None:
-    for name, t in (("f1", f1), ("f2", f2), ("y", y)):
+def _check_features(f1: torch.Tensor, f2: torch.Tensor) -> None:
+    for name, t in (("f1", f1), ("f2", f2)):
         if not isinstance(t, torch.Tensor):
             raise EndoservoError(f"{name} is a {type(t).__name__}; expected a torch tensor")
     if f1.ndim != 2 or f1.shape != f2.shape or f1.shape[0] == 0:
@@ -39,6 +40,12 @@ def _check(f1: torch.Tensor, f2: torch.Tensor, y: torch.Tensor) -> None:
             f"f1 has shape {tuple(f1.shape)} and f2 {tuple(f2.shape)}; expected two equal "
             "shapes (N, D) with N >= 1"
         )
+
+
+def _check(f1: torch.Tensor, f2: torch.Tensor, y: torch.Tensor) -> None:
+    _check_features(f1, f2)
+    if not isinstance(y, torch.Tensor):
+        raise EndoservoError(f"y is a {type(y).__name__}; expected a torch tensor")
     if y.shape != (f1.shape[0],):
         raise EndoservoError(
             f"y has shape {tuple(y.shape)}; expected ({f1.shape[0]},), one label per pair"
@@ -112,6 +119,8 @@ def l2_penalty(model: nn.Module, alpha: float = 0.01) -> torch.Tensor:
     torch.Tensor
         Scalar penalty (0 when ``alpha`` is 0 or the model has no weights).
     """
+    if not isinstance(model, nn.Module):
+        raise EndoservoError(f"model is a {type(model).__name__}; expected a torch nn.Module")
     check_positive("alpha", alpha, allow_zero=True)
     total = torch.zeros(())
     for p in model.parameters():

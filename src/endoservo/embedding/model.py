@@ -232,8 +232,11 @@ class SiameseNet(nn.Module):
         if not isinstance(x, torch.Tensor) or x.ndim != 4 or tuple(x.shape[1:]) != (1, s, s):
             got = tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__
             raise EndoservoError(f"{name} has shape {got}; expected a tensor (B, 1, {s}, {s})")
-        if not torch.is_floating_point(x):
-            raise EndoservoError(f"{name} has dtype {x.dtype}; expected a float tensor")
+        weights = next(self.parameters()).dtype
+        if x.dtype != weights:  # torch's own error names neither the input nor the fix
+            raise EndoservoError(
+                f"{name} has dtype {x.dtype}; expected {weights}, the dtype of the weights"
+            )
 
     def embed(self, x: torch.Tensor) -> torch.Tensor:
         """Features of one batch: (B, 1, S, S) -> (B, D)."""

@@ -57,6 +57,7 @@ mix of two saves.
 from __future__ import annotations
 
 import hashlib
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
@@ -152,7 +153,9 @@ def parabola_vertex_deg(angles_deg: np.ndarray, sq_dist: np.ndarray) -> float:
     (a, b, c), (ya, yb, yc) = angles_deg, sq_dist
     num = (b - a) ** 2 * (yb - yc) - (b - c) ** 2 * (yb - ya)
     den = (b - a) * (yb - yc) - (b - c) * (yb - ya)
-    if not den < 0.0:  # the curvature is ∝ -den: < 0 opens upwards; also catches NaN
+    # the curvature is ∝ -den: < 0 opens upwards. Non-finite: NaN, or a distance that
+    # overflowed float32 (den = -inf passes the sign test and inf / inf is NaN)
+    if not (den < 0.0 and math.isfinite(den) and math.isfinite(num)):
         return float(b)
     x = b - 0.5 * num / den
     return float(min(max(x, 0.5 * (a + b)), 0.5 * (b + c)))
@@ -308,6 +311,10 @@ class FourNetworkEstimator:
         self.theta1_net = theta1_net
         self.theta2_nets = tuple(theta2_nets)
         self.margin = check_positive("margin", margin)
+        if segmentation is not None and not isinstance(segmentation, SegmentationConfig):
+            raise EndoservoError(
+                f"segmentation={segmentation!r} is not a SegmentationConfig (or None)"
+            )
         self.segmentation = SegmentationConfig() if segmentation is None else segmentation
         self.index_backend = index
         self.features = _features if _features is not None else self._embed(xr, xr_labels)
@@ -490,6 +497,11 @@ class FourNetworkEstimator:
     def save(self, path_dir: str | Path) -> Path:
         """Write the estimator to ``path_dir`` (see the module docstring); returns it."""
         directory = ensure_output_dir(path_dir, "path_dir")
+        # NumPy scalars (SegmentationConfig takes np.float32(40)) as JSON numbers
+        segmentation = {
+            k: v.item() if isinstance(v, np.generic) else v
+            for k, v in asdict(self.segmentation).items()
+        }
         # The record is written last and vouches for every file: until then a directory
         # being overwritten holds no record, so an interrupted save is never loaded.
         (directory / _META).unlink(missing_ok=True)
@@ -509,7 +521,7 @@ class FourNetworkEstimator:
             "image_size": self.image_size,
             "index": self.index_backend,
             "subgrid": self.subgrid,
-            "segmentation": asdict(self.segmentation),
+            "segmentation": segmentation,
             "features_sha256": hashlib.sha256(data).hexdigest(),
             "nets_sha256": nets_sha256,
         }

@@ -32,7 +32,7 @@ from endoservo.embedding import SiameseConfig, TrainConfig
 from endoservo.errors import EndoservoError, check_choice, check_positive
 from endoservo.estimation import FourNetworkEstimator, train_estimator
 from endoservo.estimation.estimator import training_jobs
-from endoservo.io import ensure_output_dir, staging_dir
+from endoservo.io import ensure_output_dir, replace_dir, staging_dir
 
 PRESET_NAMES = ("quick", "default", "paper")
 
@@ -203,11 +203,12 @@ def ensure_model(
         try:
             os.replace(tmp, target)
         except OSError:
-            if not (target / "estimator.json").is_file():
-                raise
-            # another process trained the same model first (the same weights): use theirs
-            shutil.rmtree(tmp, ignore_errors=True)
-            est = FourNetworkEstimator.load(target)
+            if (target / "estimator.json").is_file():
+                # another process trained the same model first (the same weights): use theirs
+                shutil.rmtree(tmp, ignore_errors=True)
+                est = FourNetworkEstimator.load(target)
+            else:  # a directory without a record (an interrupted save): replace it
+                replace_dir(tmp, target)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

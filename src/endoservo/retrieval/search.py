@@ -233,7 +233,8 @@ class _IndexBase:
                 f"labels has {labels.shape[0]} rows but features has {features.shape[0]}; "
                 "expected one label row per feature row"
             )
-        self._features = np.ascontiguousarray(features, dtype=np.float32)
+        # a copy: a view of the caller's array would change what save_index writes
+        self._features = np.array(features, dtype=np.float32, order="C", copy=True)
         self._features64 = self._features.astype(np.float64)
         self._labels = np.array(labels, dtype=np.float64)
         self._build()
