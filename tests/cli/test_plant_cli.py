@@ -191,6 +191,18 @@ def plain_csv(tmp_path, name: str = "rec.csv") -> str:
     return str(path)
 
 
+def test_fit_refuses_two_recordings_of_one_file_name(tmp_path):
+    """a/bend.csv and b/bend.csv overwrote each other's entries in the saved profile."""
+    recs = []
+    for sub in ("a", "b"):
+        (tmp_path / sub).mkdir()
+        recs.append(plain_csv(tmp_path / sub, "bend.csv"))
+    with pytest.raises(EndoservoError, match=r"share the file name\(s\) \['bend.csv'\]"):
+        runner.invoke(app, ["plant", "fit", *recs, "--bend-deg", "0", "--bend-deg", "90",
+                            "--out", str(tmp_path / "p.json")], catch_exceptions=False)  # fmt: skip
+    assert not (tmp_path / "p.json").exists()
+
+
 def test_loop_checks_every_bend_before_the_first_plot(tmp_path):
     with pytest.raises(EndoservoError, match=r"--bend-deg=800\.0 deg is out of range"):
         runner.invoke(app, ["plant", "loop", "--bend-deg", "0", "--bend-deg", "90", "--bend-deg",

@@ -414,6 +414,32 @@ def test_experiment_refuses_a_master_csv_too_short_to_evaluate(tmp_path, monkeyp
     assert not (tmp_path / "no-cache").exists() and not (tmp_path / "o").exists()
 
 
+def test_an_experiment_writing_over_its_master_csv_is_refused(tmp_path, monkeypatch):
+    """The time-series CSV under --out would replace the master CSV it replays."""
+    monkeypatch.setenv("ENDOSERVO_CACHE", str(tmp_path / "no-cache"))
+    master = master_csv(tmp_path)
+    victim = master.rename(tmp_path / "timeseries_none_090.csv")
+    with pytest.raises(EndoservoError, match=r"--out='.*timeseries_none_090.csv' is the --traj"):
+        runner.invoke(app, ["experiment", "--sheath-deg", "90", "--compensator", "none",
+                            "--trajectory", str(victim), "--out", str(tmp_path)],
+                      catch_exceptions=False)  # fmt: skip
+    assert victim.read_text().startswith("t_s,theta1_deg,theta2_deg\n")
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["run", "--preset", "quick", "--profile", "nosuch"],
+     ["run", "--preset", "quick", "--loop-config", "nosuch.json"],
+     ["evaluate", "pose", "--background", "nosuch"]],
+)  # fmt: skip
+def test_a_refused_command_leaves_no_out_directory(tmp_path, monkeypatch, args):
+    monkeypatch.setenv("ENDOSERVO_CACHE", str(tmp_path / "no-cache"))
+    out = tmp_path / "o"
+    with pytest.raises(EndoservoError, match="nosuch"):
+        runner.invoke(app, [*args, "--out", str(out)], catch_exceptions=False)
+    assert not out.exists() and not (tmp_path / "no-cache").exists()
+
+
 def test_experiment_loop_config_sets_the_gains_and_limits(tmp_path):
     """With its correction limited to 0° the encoder PID commands θ_d, exactly as `none`
     does; with the default limit (no file) it does not."""
@@ -488,7 +514,7 @@ def test_run_refuses_a_one_joint_profile_before_any_work(tmp_path, monkeypatch):
         runner.invoke(app, ["run", "--preset", "quick", "--out", str(tmp_path / "out"),
                             "--profile", str(profile)], catch_exceptions=False)  # fmt: skip
     assert not (tmp_path / "cache").exists()  # no database, model or run was started
-    assert list((tmp_path / "out").iterdir()) == []
+    assert not (tmp_path / "out").exists()  # nor the --out directory made
 
 
 @pytest.mark.parametrize(
@@ -552,7 +578,28 @@ def test_experiment_bad_input_fails_before_any_work(tmp_path, extra, match):
         (["render", "--theta1", "10", "--theta2", "0", "--camera", "cad", "--out", "DIR"],
          r"--out=.*DIR is a directory"),
         (["render", "--theta1", "10", "--theta2", "0", "--out", "X.png", "--mask-out", "X.png"],
-         r"--mask-out='.*X.png' is the --out file"),
+         r"--mask-out='.*X.png' is the --out '.*X.png': writing it would overwrite that file"),
+        # an output onto an input file (each was written over the input, exit 0)
+        (["render", "--theta1", "10", "--theta2", "0", "--background", "A/t.png", "--out",
+          "A/t.png"], r"--out='.*t.png' is the --background '.*t.png': writing it would"),
+        (["render", "--theta1", "10", "--theta2", "0", "--background", "A/t.png", "--out",
+          "X.png", "--mask-out", "A/t.png"], r"--mask-out='.*t.png' is the --background"),
+        (["estimate", "A/t.png", "--json", "A/t.png"], r"--json='.*t.png' is the image '.*t.png'"),
+        (["evaluate", "pose", "--background", "A/t.png", "--json", "A/t.png"],
+         r"--json='.*t.png' is the --background"),
+        (["evaluate", "segmentation", "--background", "A/t.png", "--json", "A/t.png"],
+         r"--json='.*t.png' is the --background"),
+        (["experiment", "--sheath-deg", "0", "--compensator", "none", "--trajectory", "A/t.png",
+          "--json", "A/t.png"], r"--json='.*t.png' is the --trajectory"),
+        (["experiment", "--sheath-deg", "0", "--compensator", "none", "--profile", "A/t.png",
+          "--json", "A/t.png"], r"--json='.*t.png' is the --profile"),
+        (["experiment", "--sheath-deg", "0", "--compensator", "none", "--loop-config", "A/t.png",
+          "--json", "A/t.png"], r"--json='.*t.png' is the --loop-config"),
+        (["experiment", "--sheath-deg", "0", "--compensator", "none", "--background", "A/t.png",
+          "--json", "A/t.png"], r"--json='.*t.png' is the --background"),
+        # '²' is a digit to str.isdigit, which int() refused with a ValueError
+        (["render", "--theta1", "0", "--theta2", "0", "--camera", "cad", "--size", "²x²",
+          "--out", "X.png"], r"--size='²x²' is not WxH"),
         (["bench", "pose", "--preset", "foo"], r"preset='foo' is unknown"),  # with --model
     ],
 )  # fmt: skip

@@ -150,6 +150,9 @@ def test_recording_minimal_format_and_dedup(tmp_path):
         ("t_s,desired_deg,measured_deg\n0,1,nan\n", r"NaN or infinity"),
         ("t_s,desired_deg,measured_deg\n0,1,1\n1,1,1\n0.5,1,1\n", r"t_s decreases"),
         ("t_s,desired_deg,measured_deg\n0,1,1\n", r"valid: at least 10"),
+        # a header alone, or only blank rows, failed with an IndexError
+        ("t_s,desired_deg,measured_deg\n", r"'rec.csv' has 0 distinct samples; valid: at least"),
+        ("t_s,desired_deg,measured_deg\n\n,,\n", r"has 0 distinct samples"),
         (
             "t_s,desired_deg,measured_deg\n" + GOOD_ROWS.replace("11.0,", "120.0,"),
             r"'rec.csv', line 13: desired_deg reaches 120; valid: -90 to 90 deg",

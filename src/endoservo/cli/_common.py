@@ -36,6 +36,49 @@ def same_file(a: Path, b: Path) -> bool:
         return False
 
 
+def refuse_overwriting_inputs(
+    inputs: Sequence[tuple[str, Path]], outputs: Sequence[tuple[str, Path | None]]
+) -> None:
+    """Refuse, before any work, an output path that is an input or another output.
+
+    Parameters
+    ----------
+    inputs
+        ``(what, path)`` of every input file: ``("recording", path)``, ``("--profile", path)``.
+    outputs
+        ``(option, path)`` of every output file the command writes (``None``: not written).
+    """
+    given = [(option, path) for option, path in outputs if path is not None]
+    for i, (option, path) in enumerate(given):
+        for what, other in [*inputs, *given[:i]]:
+            if same_file(path, other):
+                raise EndoservoError(
+                    f"{option}={str(path)!r} is the {what} {str(other)!r}: writing it would "
+                    "overwrite that file; valid: another path"
+                )
+
+
+def file_inputs(
+    what: str, values: Sequence[str | Path | None], builtins: Sequence[str] = ()
+) -> list[tuple[str, Path]]:
+    """``(what, path)`` of each value that names a file: not ``None`` and not a built-in."""
+    return [(what, Path(v)) for v in values if v is not None and str(v) not in builtins]
+
+
+def profile_inputs(profile: str) -> list[tuple[str, Path]]:
+    """``--profile`` as an input file, when it names a file rather than a built-in."""
+    from endoservo.plant.profiles import BUILTIN_PROFILES
+
+    return file_inputs("--profile", [profile], BUILTIN_PROFILES)
+
+
+def background_inputs(backgrounds: Sequence[str | Path]) -> list[tuple[str, Path]]:
+    """Background image files (``--background``), leaving out the built-in names."""
+    from endoservo.scene.backgrounds import BUILTIN_BACKGROUNDS
+
+    return file_inputs("--background", backgrounds, BUILTIN_BACKGROUNDS)
+
+
 def bend_label(bend_deg: float) -> str:
     """A bend in file names: whole degrees as ``090``, others with their decimals
     (``090.5``), so that distinct bends never share a file."""

@@ -13,11 +13,15 @@ from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile
 
 from ._common import (
     LoopConfigOpt,
+    background_inputs,
     bend_label,
     check_json_path,
     console,
+    file_inputs,
     loop_config,
     maybe_write_json,
+    profile_inputs,
+    refuse_overwriting_inputs,
     rows_table,
 )
 from .pose import SubgridOpt, load_estimator
@@ -90,6 +94,15 @@ def experiment(
         )
     check_sheath_bend_deg(sheath_deg, "--sheath-deg")
     check_int("--seed", seed, 0)
+    csv = out / f"timeseries_{compensator}_{bend_label(sheath_deg)}.csv"
+    loop_png = out / f"loop_{compensator}_{bend_label(sheath_deg)}.png"
+    inputs = [
+        *file_inputs("--trajectory", [trajectory], ("sine", "teleop")),
+        *profile_inputs(profile),
+        *file_inputs("--loop-config", [loop_config_path]),
+        *background_inputs([background]),
+    ]
+    refuse_overwriting_inputs(inputs, [("--out", csv), ("--out", loop_png), ("--json", json_path)])
     prof = load_profile(profile)
     base = loop_config(loop_config_path, prof.plant.n_joints, prof.plant.dt_s)
     check_backgrounds([background])  # a bad name or file fails now, not after the model
@@ -136,7 +149,6 @@ def experiment(
             ],
         )
     )
-    csv = out / f"timeseries_{compensator}_{bend_label(sheath_deg)}.csv"
     cols = res.columns()
     for j in range(res.motor_deg.shape[1]):
         cols[f"motor{j + 1}a_deg"] = res.motor_deg[:, j, 0]
@@ -147,7 +159,7 @@ def experiment(
         {(float(sheath_deg), compensator): res},
         [sheath_deg],
         loop_traj,
-        out / f"loop_{compensator}_{bend_label(sheath_deg)}.png",
+        loop_png,
         [compensator],
     )
     console.print(f"wrote {csv} and {fig}")

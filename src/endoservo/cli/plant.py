@@ -23,7 +23,6 @@ from endoservo.plant.fit import (
     tendon_params_summary,
 )
 from endoservo.plant.profiles import (
-    BUILTIN_PROFILES,
     DEFAULT_PROFILE,
     Profile,
     load_profile,
@@ -37,8 +36,9 @@ from ._common import (
     check_output_file,
     console,
     maybe_write_json,
+    profile_inputs,
+    refuse_overwriting_inputs,
     rows_table,
-    same_file,
 )
 
 app = typer.Typer(help="The tendon-sheath plant: sweeps, fitting to recordings, loop plots.")
@@ -120,33 +120,6 @@ def _check_bends(bends: list[float]) -> list[float]:
     return [check_sheath_bend_deg(b, "--bend-deg") for b in bends]
 
 
-def _refuse_overwriting_inputs(
-    inputs: list[tuple[str, Path]], outputs: list[tuple[str, Path | None]]
-) -> None:
-    """Refuse, before any work, an output path that is an input or another output.
-
-    Parameters
-    ----------
-    inputs
-        ``(what, path)`` of every input file: ``("recording", path)``, ``("--profile", path)``.
-    outputs
-        ``(option, path)`` of every output file the command writes (``None``: not written).
-    """
-    given = [(option, path) for option, path in outputs if path is not None]
-    for i, (option, path) in enumerate(given):
-        for what, other in [*inputs, *given[:i]]:
-            if same_file(path, other):
-                raise EndoservoError(
-                    f"{option}={str(path)!r} is the {what} {str(other)!r}: writing it would "
-                    "overwrite that input; valid: another path"
-                )
-
-
-def _profile_inputs(profile: str) -> list[tuple[str, Path]]:
-    """``--profile`` as an input file, when it names a file rather than a built-in."""
-    return [] if profile in BUILTIN_PROFILES else [("--profile", Path(profile))]
-
-
 def _recording_inputs(recordings: list[Path] | None) -> list[tuple[str, Path]]:
     return [("recording", Path(p)) for p in recordings or []]
 
@@ -158,7 +131,7 @@ def sweep_cmd(
     json_path: JsonOpt = None,
 ) -> None:
     """Hysteresis size and RMSE per joint and bend, open loop, on the reference sine."""
-    _refuse_overwriting_inputs(_profile_inputs(profile), [("--json", json_path)])
+    refuse_overwriting_inputs(profile_inputs(profile), [("--json", json_path)])
     bends = _check_bends(bend_deg or PAPER_BENDS_DEG)
     prof = load_profile(profile)
     rows = sweep(prof.plant, bends)
@@ -207,8 +180,8 @@ def fit_cmd(
 ) -> None:
     """Identify one shared physics parameter set (only the bend differs) from recordings."""
     check_output_file(out, "--out")  # before the fit, not after it
-    _refuse_overwriting_inputs(
-        [*_recording_inputs(recordings), *_profile_inputs(profile)],
+    refuse_overwriting_inputs(
+        [*_recording_inputs(recordings), *profile_inputs(profile)],
         [("--out", out), ("--json", json_path)],
     )
     # --out may be the --profile: the base is read before the fitted profile is written
@@ -216,6 +189,13 @@ def fit_cmd(
     check_int("--local-starts", local_starts, 1, MAX_LOCAL_STARTS)
     check_int("--max-evaluations", max_evaluations, 1, MAX_EVALUATIONS)
     recs, bends = _load_all(recordings, bend_deg)
+    names = [r.name for r in recs]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:  # the profile's rmse_deg and bouc_wen_per_recording are keyed by file name
+        raise EndoservoError(
+            f"recordings share the file name(s) {twice}, which key the fitted profile's "
+            "per-recording entries; valid: recordings with distinct file names"
+        )
     base = load_profile(profile)
     with Progress(TextColumn("[bold]fitting[/]"), BarColumn(), TextColumn("{task.completed} sims"),
                   TextColumn("best RMSE {task.fields[best]:.2f}°"), TimeElapsedColumn(),
@@ -263,8 +243,8 @@ def predict_cmd(
     json_path: JsonOpt = None,
 ) -> None:
     """Simulate each recording's desired signal at its bend and compare with its measurement."""
-    _refuse_overwriting_inputs(
-        [*_recording_inputs(recordings), *_profile_inputs(profile)], [("--json", json_path)]
+    refuse_overwriting_inputs(
+        [*_recording_inputs(recordings), *profile_inputs(profile)], [("--json", json_path)]
     )
     recs, bends = _load_all(recordings, bend_deg)
     prof = load_profile(profile)
@@ -300,8 +280,8 @@ def loop_cmd(
         raise EndoservoError(
             f"{len(recording)} --recording value(s) for {len(bends)} bend(s); valid: one per bend"
         )
-    _refuse_overwriting_inputs(
-        [*_recording_inputs(recording), *_profile_inputs(profile)],
+    refuse_overwriting_inputs(
+        [*_recording_inputs(recording), *profile_inputs(profile)],
         [(f"the plot {name} in --out", out / name) for name in names],
     )
     prof = load_profile(profile)

@@ -15,7 +15,16 @@ from endoservo.errors import EndoservoError
 from endoservo.io import ensure_output_dir, read_bytes
 from endoservo.scene import BUILTIN_BACKGROUNDS
 
-from ._common import check_json_path, check_repeats, console, maybe_write_json, rows_table
+from ._common import (
+    background_inputs,
+    check_json_path,
+    check_repeats,
+    console,
+    file_inputs,
+    maybe_write_json,
+    refuse_overwriting_inputs,
+    rows_table,
+)
 
 dataset_app = typer.Typer(help="The X^b / X^r database of paper Table I.")
 evaluate_app = typer.Typer(help="Evaluate the segmentation (IoU) and the pose estimator (Fig. 7).")
@@ -130,6 +139,7 @@ def estimate(
     json_path: JsonOpt = None,
 ) -> None:
     """Estimate θ1, θ2 from each image: prints the angles, the confidence and the time."""
+    refuse_overwriting_inputs(file_inputs("image", images), [("--json", json_path)])
     frames = [read_image(p) for p in images]
     est, _ = load_estimator(model, preset, subgrid)
     rows = []
@@ -168,6 +178,7 @@ def evaluate_segmentation_cmd(
 
     p = get_preset(preset)
     bgs = check_backgrounds(background or list(BUILTIN_BACKGROUNDS))
+    refuse_overwriting_inputs(background_inputs(bgs), [("--json", json_path)])
     rows = evaluate_segmentation(bgs, p.segmentation_step_deg, p.database.segmentation)
     console.print(
         rows_table(
@@ -260,10 +271,16 @@ def evaluate_pose_cmd(
     json_path: JsonOpt = None,
 ) -> None:
     """RMSE of θ̂ on the training images, along a sine and along a teleoperation trajectory."""
-    from endoservo.experiments.pose_eval import check_backgrounds
+    from endoservo.experiments.pose_eval import check_backgrounds, figure_label
 
-    ensure_output_dir(out)
     bgs = check_backgrounds(background or list(BUILTIN_BACKGROUNDS))  # before the model
+    written = [out / "fig7_training.png"] + [
+        out / f"{kind}_{figure_label(bg)}.png" for bg in bgs for kind in ("fig7", "strip")
+    ]
+    refuse_overwriting_inputs(
+        background_inputs(bgs), [("--json", json_path), *(("--out", f) for f in written)]
+    )
+    ensure_output_dir(out)  # after the input checks: a refused command leaves no directory
     est, _ = load_estimator(model, preset, subgrid)
     rows, _, figures = run_pose_evaluation(est, preset, bgs, out)
     console.print(

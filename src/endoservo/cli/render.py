@@ -9,7 +9,7 @@ import typer
 
 from endoservo.errors import EndoservoError, check_choice, check_finite, check_int
 
-from ._common import check_output_file, console, same_file
+from ._common import background_inputs, check_output_file, console, refuse_overwriting_inputs
 
 CAMERAS = ("cad", "endoscope")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -19,7 +19,8 @@ DEFAULT_CAD_SIZE = "100x100"
 def parse_size(text: str) -> tuple[int, int]:
     """Parse ``"WxH"`` (e.g. ``"100x100"``) into ``(width, height)``."""
     parts = text.lower().replace(" ", "").split("x")
-    if len(parts) != 2 or not all(p.isdigit() for p in parts):
+    # ASCII decimals only: '²' passes isdigit() and int() then refuses it
+    if len(parts) != 2 or not all(p.isascii() and p.isdecimal() for p in parts):
         raise EndoservoError(f"--size={text!r} is not WxH; valid: e.g. 100x100 or 640x480")
     w, h = int(parts[0]), int(parts[1])
     if not (4 <= w <= 2048 and 4 <= h <= 2048):
@@ -106,10 +107,8 @@ def render(
     out_suffix = _check_out(out, "--out")
     if mask_out is not None:
         _check_out(mask_out, "--mask-out")
-        if same_file(mask_out, out):
-            raise EndoservoError(
-                f"--mask-out={str(mask_out)!r} is the --out file; valid: another path"
-            )
+    inputs = background_inputs([background]) if camera == "endoscope" else []
+    refuse_overwriting_inputs(inputs, [("--out", out), ("--mask-out", mask_out)])
     if camera == "cad":
         if mask_out is not None:
             raise EndoservoError("--mask-out applies to --camera endoscope only")

@@ -209,11 +209,12 @@ def run(
 
     check_choice("--preset", preset, PRESETS)
     jobs_from_env()  # a bad $ENDOSERVO_JOBS fails now, not after the model is loaded
-    target = check_run_out(out)  # a link's target: the directory that is replaced
-    start = time.perf_counter()
     pose_preset = get_preset(preset)
     prof = load_profile(profile)
     base = loop_config(loop_config_path, prof.plant.n_joints, prof.plant.dt_s)
+    # after the input checks: a refused command leaves no --out directory behind
+    target = check_run_out(out)  # a link's target: the directory that is replaced
+    start = time.perf_counter()
     loop = LOOP[preset]
     traj = SineTrajectory(periods=loop["periods"])
     config = {

@@ -120,7 +120,8 @@ def load_recording(path: str | Path) -> Recording:
             f"{REQUIRED_COLUMNS[j]!r}; values must be finite"
         )
     t = values[:, 0]
-    keep = np.concatenate([[True], np.diff(t) != 0.0])
+    keep = np.ones(len(t), dtype=bool)  # a header alone (or blank rows) keeps nothing
+    keep[1:] = np.diff(t) != 0.0
     values, lines = values[keep], lines[keep]
     t = values[:, 0]
     if np.any(np.diff(t) < 0.0):
