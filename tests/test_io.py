@@ -207,3 +207,29 @@ def test_read_format_record_refuses_another_format_or_version(tmp_path):
         read_format_record(p, "endoservo-database", 2, "build it")
     with pytest.raises(EndoservoError, match="has format_version 2; this endoservo reads 3"):
         read_format_record(p, "endoservo-index", 3, "build it")
+
+
+def test_a_long_multibyte_name_is_written_atomically(tmp_path) -> None:
+    """The temporary name was cut to 64 characters, not bytes: 63 emoji (252 bytes, a
+    valid name) gave a 270-byte temporary one, "File name too long"."""
+    from endoservo.io import temp_prefix
+
+    name = "\N{GRINNING FACE}" * 63
+    assert len(os.fsencode(name)) == 252
+    assert len(os.fsencode(temp_prefix(name, "old."))) <= 64 + 6
+    write_text_atomic(tmp_path / name, "x")
+    assert [p.name for p in tmp_path.iterdir()] == [name]
+
+
+@pytest.mark.skipif(not os.path.isfile("/proc/self/status"), reason="Linux /proc")
+def test_the_umask_is_read_without_being_set(monkeypatch) -> None:
+    """Setting it to 0 and back gave other threads' new files mode 0666 for a moment."""
+    from endoservo import io
+
+    old = os.umask(0o027)
+    try:
+        monkeypatch.setattr(io.os, "umask", lambda mask: pytest.fail("umask was set"))
+        assert io._umask() == 0o027
+    finally:
+        monkeypatch.undo()
+        os.umask(old)

@@ -96,3 +96,81 @@ def test_torch_threads_sets_the_count_for_the_block_and_restores_it() -> None:
 def test_run_tasks_names_a_bad_job_count(kwargs, match):
     with pytest.raises(EndoservoError, match=match):
         run_tasks(lambda context, emit=None: None, [()], **kwargs)
+
+
+# A script that runs two long tasks in spawned workers under the CLI's SIGTERM handler;
+# each task writes its worker's pid to DIR before it sleeps.
+_LONG_RUN = """
+import os, signal, sys, time
+from pathlib import Path
+from endoservo.cli import _exit_on_sigterm
+from endoservo.parallel import run_tasks
+
+def task(directory, k, *, emit):
+    Path(directory, f"worker{k}.pid").write_text(str(os.getpid()))
+    time.sleep(60)
+
+if __name__ == "__main__":
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    try:
+        run_tasks(task, [(0,), (1,)], context=sys.argv[1], jobs=2)
+    finally:
+        Path(sys.argv[1], "cleanup-ran").write_text("yes")
+"""
+
+
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie nobody has reaped yet counts as ended)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+
+
+def _start_long_run(tmp_path):
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "long_run.py"
+    script.write_text(_LONG_RUN)
+    proc = subprocess.Popen([sys.executable, str(script), str(tmp_path)])
+    pid_files = [tmp_path / f"worker{k}.pid" for k in (0, 1)]
+    deadline = time.monotonic() + 60.0
+    while not all(p.is_file() and p.read_text() for p in pid_files):
+        assert proc.poll() is None and time.monotonic() < deadline, "workers never started"
+        time.sleep(0.1)
+    return proc, [int(p.read_text()) for p in pid_files]
+
+
+def _wait_until_ended(pids: list[int], timeout_s: float) -> list[int]:
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return [p for p in pids if _alive(p)]
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="reads /proc")
+def test_sigterm_stops_the_workers_and_runs_the_cleanups(tmp_path) -> None:
+    """The workers were left waiting forever (re-parented to init), and no cleanup ran."""
+    import signal
+
+    proc, workers = _start_long_run(tmp_path)
+    proc.send_signal(signal.SIGTERM)
+    assert proc.wait(timeout=30) == 128 + signal.SIGTERM  # not after the 60 s tasks
+    assert (tmp_path / "cleanup-ran").read_text() == "yes"
+    assert _wait_until_ended(workers, 10.0) == []
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self"), reason="reads /proc")
+def test_workers_end_when_their_parent_is_killed(tmp_path) -> None:
+    """SIGKILL runs no cleanup at all: each worker notices that its parent is gone."""
+    import signal
+
+    proc, workers = _start_long_run(tmp_path)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+    assert _wait_until_ended(workers, 10 * parallel.PARENT_POLL_S + 5.0) == []

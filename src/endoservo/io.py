@@ -25,9 +25,27 @@ from endoservo.errors import EndoservoError
 
 
 def _umask() -> int:
-    mask = os.umask(0)
+    """The process's umask, read without changing it where Linux reports it (setting it
+    to 0 and back would, for that moment, give other threads' new files mode 0666)."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0)  # pragma: no cover - macOS, or a Linux before 4.7
     os.umask(mask)
     return mask
+
+
+def temp_prefix(name: str, tag: str = "") -> str:
+    """``.<name>.<tag>`` with ``name`` cut to 64 bytes: a temporary name built on it fits
+    wherever ``name`` does (255 bytes; cut by characters, 63 emoji were 252 bytes)."""
+    cut = name
+    while len(os.fsencode(cut)) > 64:
+        cut = cut[:-1]
+    return f".{cut}.{tag}"
 
 
 def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], None]) -> Path:
@@ -52,9 +70,8 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], None]) ->
         raise EndoservoError(f"cannot write {dest}: it is a directory; valid: a file path")
     try:
         dest.parent.mkdir(parents=True, exist_ok=True)
-        # the name is cut so that the temporary one fits wherever the final one does
         fd, tmp_name = tempfile.mkstemp(
-            prefix=f".{dest.name[:64]}.", suffix=".tmp", dir=dest.parent
+            prefix=temp_prefix(dest.name), suffix=".tmp", dir=dest.parent
         )
     except FileExistsError:
         raise EndoservoError(
@@ -112,7 +129,7 @@ def replace_dir(staging: str | os.PathLike[str], dest: str | os.PathLike[str]) -
     with _locked(target.parent):
         old = None
         if target.exists():
-            old = Path(tempfile.mkdtemp(prefix=f".{target.name[:64]}.old.", dir=target.parent))
+            old = Path(tempfile.mkdtemp(prefix=temp_prefix(target.name, "old."), dir=target.parent))
             try:
                 os.rename(target, old / target.name)  # a rename within the parent: no copy
             except BaseException:

@@ -20,6 +20,8 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import queue
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from contextlib import ExitStack, contextmanager
@@ -136,7 +138,24 @@ def spawn_pool(
 _WORKER_STATE: dict[str, Any] = {}
 
 
-def _init(context: Any, threads: int) -> None:
+#: How often a worker checks that the process that started it is still alive (s).
+PARENT_POLL_S = 0.5
+
+
+def _exit_with_parent(parent_pid: int) -> None:
+    """End this worker once its parent is gone (killed, or ended without shutting the
+    pool down): it would otherwise wait forever on its call queue, holding the context."""
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="endoservo-parent-watch", daemon=True).start()
+
+
+def _init(context: Any, threads: int, parent_pid: int) -> None:
+    _exit_with_parent(parent_pid)
     if threads > 0:
         import torch
 
@@ -209,7 +228,7 @@ def run_tasks(
         if on_event is not None:
             events = stack.enter_context(mp.get_context("spawn").Manager()).Queue()
         pool = stack.enter_context(
-            spawn_pool(min(jobs, len(tasks)), _init, (context, worker_threads))
+            spawn_pool(min(jobs, len(tasks)), _init, (context, worker_threads, os.getpid()))
         )
         futures = {pool.submit(_call, fn, task, events): i for i, task in enumerate(tasks)}
         pending = set(futures)
@@ -219,7 +238,14 @@ def run_tasks(
                 _drain(events, on_event)
                 for future in finished:
                     done_cb(futures[future], future.result())
-        except BaseException:
+        except BaseException as exc:
+            if not isinstance(exc, Exception):
+                # Ctrl-C or SIGTERM (SystemExit, endoservo.cli): stop the running tasks
+                # too, instead of waiting minutes for them (the pool keeps its workers in
+                # a private attribute; without it they end with this process)
+                workers = getattr(pool, "_processes", None) or {}
+                for proc in list(workers.values()):
+                    proc.terminate()
             pool.shutdown(wait=True, cancel_futures=True)
             raise
         _drain(events, on_event)

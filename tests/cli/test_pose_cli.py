@@ -258,6 +258,25 @@ def test_run_quick_writes_the_documented_results_and_reuses_them(cache, tmp_path
     assert f"wall time {reused['wall_time_s'] / 60:.1f} min (cached results)." in report
     # the quick loop delivers each estimate a fixed latency_s after its frame: said so
     assert "delivered each estimate a fixed 10 ms after its frame" in " ".join(report.split())
+    # a file the user puts in --out while a run works is kept: the run is refused instead
+    import endoservo.report
+
+    real_write_report = endoservo.report.write_report
+
+    def write_report_and_a_note(*args, **kwargs):
+        (earlier / "my_notes.txt").write_text("mine")
+        return real_write_report(*args, **kwargs)
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(endoservo.report, "write_report", write_report_and_a_note)
+    try:
+        with pytest.raises(EndoservoError, match=r"holds files a run does not write \(my_not"):
+            runner.invoke(app, ["run", "--preset", "quick", "--out", str(earlier)],
+                          catch_exceptions=False)  # fmt: skip
+    finally:
+        mp.undo()
+    assert (earlier / "my_notes.txt").read_text() == "mine"
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no staging left
 
 
 @pytest.mark.parametrize("where", ["foreign", "run_and_notes", "run_and_folder", "cwd", "cache"])
@@ -298,7 +317,7 @@ def test_table2_trials_in_parallel_equal_the_serial_ones(cache):
     latency), and the same examples."""
     from endoservo.cli.pose import load_estimator
     from endoservo.experiments.closed_loop import ClosedLoopConfig, sine_evaluation_mask
-    from endoservo.experiments.table2 import run_table2
+    from endoservo.experiments.table2 import run_table2, trial_count
     from endoservo.experiments.trajectories import SineTrajectory
     from endoservo.plant.profiles import load_profile
 
@@ -308,6 +327,7 @@ def test_table2_trials_in_parallel_equal_the_serial_ones(cache):
     labels = []
     serial = run_table2(*args, estimator=est, jobs=1)
     parallel = run_table2(*args, estimator=est, jobs=2, on_trial=labels.append)
+    assert len(labels) == trial_count(1, args[2], 2) == 1 + 2  # none once, vision-pid twice
 
     def timeless(rows):  # the latency is wall time: it differs between any two runs
         return [{k: v for k, v in r.items() if not k.startswith("latency")} for r in rows]

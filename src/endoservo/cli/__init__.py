@@ -7,6 +7,7 @@ is printed as one red line and exits with status 2, never as a traceback.
 
 from __future__ import annotations
 
+import signal
 import sys
 
 import typer
@@ -35,8 +36,16 @@ app.command("experiment")(experiment.experiment)
 err_console = Console(stderr=True)
 
 
+def _exit_on_sigterm(signum: int, frame: object) -> None:
+    """SIGTERM (``timeout``, a CI cancel, ``kill``) as ``SystemExit(143)``, so that the
+    cleanups run as on Ctrl-C: temporary files and staging directories are removed and
+    the worker processes are stopped."""
+    sys.exit(128 + signal.SIGTERM)
+
+
 def main() -> None:
     """Entry point of the console script."""
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         app()
     except EndoservoError as exc:

@@ -32,6 +32,7 @@ from endoservo.io import (
     ensure_output_dir,
     replace_dir,
     staging_dir,
+    temp_prefix,
     write_json_atomic,
     write_text_atomic,
 )
@@ -124,16 +125,29 @@ def check_run_out(out: Path) -> Path:
             "directory inside it, such as its runs/default"
         )
     try:  # the new run is renamed in beside the old one
-        shutil.rmtree(staging_dir(target.parent, f".{target.name[:64]}."))
+        shutil.rmtree(staging_dir(target.parent, temp_prefix(target.name)))
     except OSError as exc:
         raise EndoservoError(
             f"--out={str(out)!r}: its parent {target.parent} is not writable "
             f"({exc.strerror or exc}), and a run replaces --out there; valid: a directory "
             "in a writable one"
         ) from None
-    entries = sorted(p.name for p in target.iterdir())
+    check_replaceable(out, target)
+    return target
+
+
+def check_replaceable(out: Path, target: Path) -> None:
+    """Raise unless ``target`` (``--out`` resolved) is absent, empty or an earlier run's.
+
+    :func:`check_run_out` calls it before the work, and ``run`` again just before it
+    replaces the directory: a file the user put there during the run is kept, not deleted.
+    """
+    try:
+        entries = sorted(p.name for p in target.iterdir())
+    except FileNotFoundError:  # removed during the run: nothing to lose
+        return
     if not entries:
-        return target
+        return
     try:
         previous = json.loads((target / "config.json").read_text(encoding="utf-8"))
     except (OSError, ValueError):
@@ -152,12 +166,11 @@ def check_run_out(out: Path) -> Path:
             + ", and a run replaces the whole directory; valid: a new or empty directory, "
             "or an earlier run's"
         )
-    return target
 
 
 def _stage_out(target: Path, source: Path) -> Path:
     """A copy of the run directory ``source`` beside ``target``, for :func:`replace_dir`."""
-    stage = staging_dir(target.parent, f".{target.name[:64]}.")
+    stage = staging_dir(target.parent, temp_prefix(target.name))
     try:
         shutil.copytree(source, stage, dirs_exist_ok=True)
     except BaseException:
@@ -197,7 +210,7 @@ def run(
     from endoservo.experiments.closed_loop import COMPENSATORS
     from endoservo.experiments.pose_eval import evaluate_segmentation
     from endoservo.experiments.presets import cache_root, ensure_model, get_preset, preset_summary
-    from endoservo.experiments.table2 import rmse_reduction, run_table2
+    from endoservo.experiments.table2 import rmse_reduction, run_table2, trial_count
     from endoservo.experiments.trajectories import SineTrajectory
     from endoservo.numerics import numerics_fingerprint
     from endoservo.plant.config import config_to_dict
@@ -239,6 +252,7 @@ def run(
             write_json_atomic(stage / "results.json", results)
             # the report says "cached", with this call's wall time
             write_report(results, stage, delivery_latency_s=base.latency_s)
+            check_replaceable(out, target)
             replace_dir(stage, target)
         except BaseException:
             shutil.rmtree(stage, ignore_errors=True)
@@ -269,7 +283,8 @@ def run(
             transient=True,
         ) as bar:
             task = bar.add_task("trials", total=None)
-            jobs = worker_count(1, len(loop["bends"]) * len(COMPENSATORS) * loop["trials"])
+            n_trials = trial_count(len(loop["bends"]), COMPENSATORS, loop["trials"])
+            jobs = worker_count(1, n_trials)
             table = run_table2(
                 prof.plant,
                 loop["bends"],
@@ -317,6 +332,7 @@ def run(
         raise
     try:
         _publish(work, cached)  # first: the run is kept even if --out cannot be replaced
+        check_replaceable(out, target)  # again: the user may have written there meanwhile
         replace_dir(stage, target)
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)

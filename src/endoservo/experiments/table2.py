@@ -195,6 +195,12 @@ def _trial_task(
     )
 
 
+def trial_count(n_bends: int, compensators: Sequence[str], trials: int) -> int:
+    """How many closed-loop trials :func:`run_table2` runs: each vision compensator
+    ``trials`` times per bend, each deterministic baseline once (its rows are repeated)."""
+    return n_bends * sum(trials if c in VISION_COMPENSATORS else 1 for c in compensators)
+
+
 def run_table2(
     plant_config: PlantConfig,
     bends_deg: Sequence[float],
