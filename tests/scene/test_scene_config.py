@@ -63,6 +63,17 @@ def test_configs_are_frozen_and_keyword_only() -> None:
         (lambda: CorruptionConfig(jpeg_quality=0), r"jpeg_quality=0 is out of range"),
         (lambda: CorruptionConfig(vignetting=1.5), r"vignetting=1.5 is out of range"),
         (lambda: CorruptionConfig(exposure_s=-0.01), r"exposure_s=-0.01 s is out of range"),
+        # longer than a frame period (was accepted up to 0.5 s)
+        (lambda: CorruptionConfig(exposure_s=0.05), r"exposure_s=0.05 s is out of range; vali"),
+        (lambda: CorruptionConfig(frame_rate_hz=100.0), r"exposure_s=0.015 s is out of range"),
+        # MuJoCo rendered ~180° blank; with distortion, the fold check took GBs first
+        (
+            lambda: CameraCalibration(
+                fx_px=1e-3, fy_px=1e-3, k1=0.0, k2=0.0, k3=0.0, p1=0.0, p2=0.0
+            ),
+            r"fx_px=0.001, fy_px=0.001 give a 180.0° field",
+        ),
+        (lambda: CameraCalibration(fx_px=1e-3, fy_px=1e-3), r"folds over inside the image"),
         (lambda: SceneConfig(cad_supersample=9), r"cad_supersample=9 is out of range"),
         (lambda: SceneConfig(camera="640x480"), r"camera='640x480' is not a CameraCalibration"),
     ],

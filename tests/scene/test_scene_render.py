@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import cv2
@@ -325,6 +326,35 @@ def test_motion_blur_follows_the_joint_velocity(clean_endoscope: EndoscopeRender
     far = cv2.dilate(still.mask.astype(np.uint8), np.ones((31, 31), np.uint8)) == 0
     assert diff[far].max() == 0  # ...but only around the instrument
     np.testing.assert_array_equal(still.image, clean_endoscope.render(20.0, 0.0).image)
+
+
+def test_motion_blur_of_a_fast_joint_at_its_limit_stops_at_the_limit(
+    endoscope: EndoscopeRenderer,
+) -> None:
+    """At 90° and 5000 °/s the exposure's far end was 127.5°, projected past the lens
+    polynomial's fold: a blur of (-2089, 8285) px, pointing the wrong way."""
+    exposure_s = endoscope.config.corruption.exposure_s
+    assert exposure_s == 0.015
+    du, dv = endoscope._tip_motion_px(90.0, 0.0, 5000.0, 0.0)
+    assert dv < 0 and math.hypot(du, dv) < 800  # upwards, and within the 640x480 frame
+    # the same as an exposure from 90 - 2500 * 0.015 / 2 = 52.5° to exactly 90°
+    inside = endoscope._tip_motion_px(71.25, 0.0, 37.5 / exposure_s, 0.0)
+    assert (du, dv) == pytest.approx(inside, abs=1e-6)
+
+
+def test_a_cad_size_too_large_is_refused_before_its_lens_map_is_built(monkeypatch) -> None:
+    from endoservo.scene import lens
+
+    def never(*args, **kwargs):
+        raise AssertionError("the lens map was built first (GBs at this size)")
+
+    monkeypatch.setattr(lens.LensMap, "build", classmethod(never))
+    cad = CadRenderer(replace(SceneConfig(), cad_supersample=4))
+    try:
+        with pytest.raises(EndoservoError, match=r"size=\(2048, 2048\) with cad_supersample=4"):
+            cad.render(0.0, 0.0, size=(2048, 2048))
+    finally:
+        cad.close()
 
 
 def test_jpeg_is_the_last_stage_and_its_error_falls_with_quality() -> None:

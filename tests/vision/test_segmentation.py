@@ -307,6 +307,8 @@ def test_bad_config_type_is_refused() -> None:
         ({"work_width": 4}, r"work_width=4 is out of range; valid: an integer 8 to 4096"),
         ({"blur_ksize": 4}, r"blur_ksize=4 is even"),
         ({"laplacian_ksize": 4}, r"laplacian_ksize=4 is invalid; valid: 1, 3, 5 or 7"),
+        # 3.0 == 3 passed the membership test and failed inside cv2.Laplacian
+        ({"laplacian_ksize": 3.0}, r"laplacian_ksize=3.0 is invalid; valid: 1, 3, 5 or 7"),
         ({"distance_normalization": "local"}, r"distance_normalization='local' is unknown"),
         ({"fg_threshold": 1.5}, r"fg_threshold=1.5 is out of range; valid: 0 to 1"),
         ({"edge_threshold": float("nan")}, r"edge_threshold=nan is not finite"),

@@ -27,6 +27,9 @@ from endoservo.errors import (
 
 #: Joint angles accepted by every renderer, in degrees (inclusive).
 ANGLE_LIMIT_DEG: float = 90.0
+#: Widest field of view a calibration may give the rendering camera (deg, corner to axis
+#: and back, along the wider of the two image axes).
+MAX_FOV_DEG: float = 170.0
 #: The paper's working range (Section II-C), in degrees: theta1 (pitch) and theta2 (yaw).
 PAPER_THETA1_RANGE_DEG: tuple[float, float] = (-5.0, 50.0)
 PAPER_THETA2_RANGE_DEG: tuple[float, float] = (-50.0, 50.0)
@@ -101,7 +104,11 @@ class CameraCalibration:
         r_d_max = np.inf
         if any(getattr(self, name) != 0.0 for name in ("k1", "k2", "k3")):
             r_top = max(3.0, 3.0 * r_corner)  # far enough out for the corner of a wide lens
-            r_u = np.linspace(0.0, r_top, int(1000 * r_top) + 1)
+            # 1000 samples per unit radius out to 30, then geometric: the count grew as
+            # 1 / f (GBs of samples at f = 1e-3 px)
+            r_u = np.linspace(0.0, min(r_top, 30.0), int(1000 * min(r_top, 30.0)) + 1)
+            if r_top > 30.0:
+                r_u = np.concatenate([r_u, np.geomspace(30.0, r_top, 5000)[1:]])
             r_d = r_u * (1 + self.k1 * r_u**2 + self.k2 * r_u**4 + self.k3 * r_u**6)
             falling = np.nonzero(np.diff(r_d) <= 0)[0]
             r_d_max = float(r_d[falling[0]]) if falling.size else float(r_d[-1])
@@ -112,12 +119,19 @@ class CameraCalibration:
                 f"{r_corner:.3f}); valid: coefficients whose radial map is monotonic to the "
                 "image corners"
             )
+        tan_x, tan_y = np.abs(corners_x).max(), np.abs(corners_y).max()
         if self.has_distortion:
             # OpenCV's iterative undistortion must also converge out to the border, or the
             # renderers would fail to build their lens maps
             from endoservo.scene.lens import canvas_extent
 
-            canvas_extent(self)
+            tan_x, tan_y = canvas_extent(self)
+        fov_deg = 2.0 * math.degrees(math.atan(max(tan_x, tan_y)))
+        if fov_deg > MAX_FOV_DEG:  # MuJoCo renders such a field of view (~180°) blank
+            raise EndoservoError(
+                f"fx_px={self.fx_px:g}, fy_px={self.fy_px:g} give a {fov_deg:.1f}° field of "
+                f"view; valid: focal lengths for at most {MAX_FOV_DEG:g}° across"
+            )
 
     @property
     def camera_matrix(self) -> np.ndarray:
@@ -327,7 +341,8 @@ class CorruptionConfig:
         # bounded below: a period of 1e-320 s would turn the drift phase into NaN
         check_range("drift_period_s", self.drift_period_s, 0.01, 1e6, " s")
         check_range("frame_rate_hz", self.frame_rate_hz, 0.1, 10_000.0, " Hz")
-        check_range("exposure_s", self.exposure_s, 0.0, 0.5, " s")
+        # a frame cannot be exposed for longer than the frame period
+        check_range("exposure_s", self.exposure_s, 0.0, 1.0 / self.frame_rate_hz, " s")
         if self.jpeg_quality is not None:
             check_int("jpeg_quality", self.jpeg_quality, 1, 100)
 

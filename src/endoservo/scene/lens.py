@@ -139,6 +139,18 @@ class LensMap:
     map_x: np.ndarray
     map_y: np.ndarray
 
+    @staticmethod
+    def canvas_size_for(
+        calib: CameraCalibration, out_size: tuple[int, int], density: float = 1.0
+    ) -> tuple[int, int]:
+        """The GL canvas (width, height) that :meth:`build` makes for these arguments,
+        without building the maps (so that a size too large is refused first)."""
+        tan_x, tan_y = canvas_extent(calib)
+        scale_v = calib.height_px / out_size[1]  # native px per output px, vertically
+        ch = max(8, math.ceil(2.0 * tan_y * calib.fy_px / scale_v * density))
+        cw = max(8, math.ceil(ch * tan_x / tan_y))
+        return cw, ch
+
     @classmethod
     def build(
         cls, calib: CameraCalibration, out_size: tuple[int, int], density: float = 1.0
@@ -155,10 +167,8 @@ class LensMap:
             Canvas pixels per output pixel, vertically, at the image centre.
         """
         w, h = out_size
-        tan_x, tan_y = canvas_extent(calib)
-        scale_v = calib.height_px / h  # native px per output px, vertically
-        ch = max(8, math.ceil(2.0 * tan_y * calib.fy_px / scale_v * density))
-        cw = max(8, math.ceil(ch * tan_x / tan_y))
+        _, tan_y = canvas_extent(calib)
+        cw, ch = cls.canvas_size_for(calib, out_size, density)
         tan_x_canvas = tan_y * cw / ch  # >= tan_x: square canvas pixels
         u, v = native_grid(calib, out_size)
         xy = undistort_pixels(calib, u, v)

@@ -45,7 +45,7 @@ import numpy as np
 from endoservo.errors import EndoservoError, check_int, check_range
 
 from .backgrounds import load_background
-from .config import SceneConfig, check_angles
+from .config import ANGLE_LIMIT_DEG, SceneConfig, check_angles
 from .corruption import (
     add_sensor_noise,
     drift_phases,
@@ -157,13 +157,15 @@ class CadRenderer(_InstrumentView):
             # has finer pixels horizontally, and needs the canvas denser by as much
             pitch_v = calib.height_px / out[1] / calib.fy_px  # tan per output px
             pitch_u = calib.width_px / out[0] / calib.fx_px
-            lens = LensMap.build(calib, out, density=max(1.0, pitch_v / pitch_u))
-            if max(lens.canvas_size) > MAX_CANVAS_PX:
+            density = max(1.0, pitch_v / pitch_u)
+            canvas_size = LensMap.canvas_size_for(calib, out, density)
+            if max(canvas_size) > MAX_CANVAS_PX:  # before the maps, which take GBs then
                 raise EndoservoError(
-                    f"size={size} with cad_supersample={s} needs a {lens.canvas_size[0]}x"
-                    f"{lens.canvas_size[1]} GL canvas; valid: a size (or supersample) whose "
+                    f"size={size} with cad_supersample={s} needs a {canvas_size[0]}x"
+                    f"{canvas_size[1]} GL canvas; valid: a size (or supersample) whose "
                     f"canvas fits {MAX_CANVAS_PX} px a side"
                 )
+            lens = LensMap.build(calib, out, density=density)
             canvas = GLCanvas(
                 self._model.model, self._model.camera_id, lens.canvas_size, segmentation=True
             )
@@ -322,9 +324,11 @@ class EndoscopeRenderer(_InstrumentView):
             return 0.0, 0.0
         m = self._blur_model
         pts = []
+        lim = ANGLE_LIMIT_DEG  # a fast joint near the limit: the tip stops there
         for sign in (-0.5, 0.5):
             m.set_pose_unchecked(
-                theta1_deg + sign * v1_deg_s * exposure, theta2_deg + sign * v2_deg_s * exposure
+                min(max(theta1_deg + sign * v1_deg_s * exposure, -lim), lim),
+                min(max(theta2_deg + sign * v2_deg_s * exposure, -lim), lim),
             )
             pts.append(m.site_positions([TIP_SITE])[0])
         rot, trans = self._model.camera_extrinsics()

@@ -171,7 +171,8 @@ class SegmentationConfig:
                 f"blur_ksize={self.blur_ksize!r} is even; valid: 0 (no blur) or an odd "
                 "integer 1 to 31"
             )
-        if self.laplacian_ksize not in (1, 3, 5, 7) or isinstance(self.laplacian_ksize, bool):
+        # an int, not 3.0 (== 3 passes `in`, then fails inside cv2.Laplacian)
+        if type(self.laplacian_ksize) is not int or self.laplacian_ksize not in (1, 3, 5, 7):
             raise EndoservoError(
                 f"laplacian_ksize={self.laplacian_ksize!r} is invalid; valid: 1, 3, 5 or 7"
             )
