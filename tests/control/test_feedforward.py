@@ -50,7 +50,9 @@ def test_inverse_feedforward_cancels_the_backlash_it_was_fitted_on():
     open_loop = theta_d - TRUE.predict(theta_d)
     compensated = theta_d - TRUE.predict(cmd)
     rms = lambda e: np.sqrt(np.mean(e[m] ** 2, axis=0))  # noqa: E731
-    assert (rms(compensated) < 0.1 * rms(open_loop)).all()
+    # measured 4.5e-4 and 1.9e-4 of the open-loop error: an inverse that removed only 90 %
+    # of the backlash passed the former 0.1
+    assert (rms(compensated) < 2e-3 * rms(open_loop)).all()
     np.testing.assert_allclose(ff.correction_deg, cmd[-1] - theta_d[-1])
 
 

@@ -23,7 +23,7 @@ torch.set_num_threads(1)  # tiny nets gain nothing from threads; 2 threads stall
 
 # Tolerances, in one place.
 BATCH_INVARIANCE_ATOL = 1e-5  # features of a mask alone vs inside a larger batch
-XAVIER_STD_RTOL = 0.1  # empirical std of a large Xavier-initialised layer vs theory
+XAVIER_STD_RTOL = 0.02  # empirical std of a large layer vs theory (sampling: <= 0.5 %; 0.43 % seen)
 
 SMALL = SiameseConfig(input_size=32, filters=(4, 8, 8, 16, 16), fc_sizes=(32,), feature_dim=16)
 # The architecture hash of the paper's default network is part of the model-file

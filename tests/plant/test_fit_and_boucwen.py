@@ -20,7 +20,10 @@ from endoservo.plant.profiles import load_profile
 from endoservo.plant.recordings import Recording
 from endoservo.plant.tsm import Plant, TendonSheathPlant
 
-RECOVERY_REL_TOL = 0.05
+#: The recordings are the model's own noise-free output: the fits recover the truth to
+#: about 1e-10 (parameters and RMSE in degrees), so 1e-6 leaves four orders of margin.
+RECOVERY_REL_TOL = 1e-6
+RECOVERY_RMSE_DEG = 1e-6
 
 
 def synthetic_recording(cfg: PlantConfig, bend: float, name: str) -> Recording:
@@ -52,7 +55,7 @@ def test_fit_recovers_shared_parameters_from_two_bends():
     )
     assert result.config.tendon.friction_coefficient == pytest.approx(0.3, rel=RECOVERY_REL_TOL)
     assert result.config.tendon.routing_bend_deg == pytest.approx(120.0, rel=RECOVERY_REL_TOL)
-    assert max(f.rmse_deg for f in result.fits) < 0.2
+    assert max(f.rmse_deg for f in result.fits) < RECOVERY_RMSE_DEG
 
 
 def test_fit_from_its_default_start_recovers_all_six_parameters():
@@ -68,7 +71,7 @@ def test_fit_from_its_default_start_recovers_all_six_parameters():
     for name in PHYSICS_BOUNDS:
         fitted, true = getattr(result.config.tendon, name), getattr(truth.tendon, name)
         assert fitted == pytest.approx(true, rel=RECOVERY_REL_TOL), name
-    assert max(f.rmse_deg for f in result.fits) < 0.01
+    assert max(f.rmse_deg for f in result.fits) < RECOVERY_RMSE_DEG
 
 
 def test_fit_input_errors():
@@ -170,7 +173,7 @@ def test_bouc_wen_without_saturation_diverges_instead_of_hanging():
     p = BoucWenParams(a=1.0, beta=0.1, gamma=-0.5, n=12.0)
     _, h = bouc_wen_response(np.linspace(0.0, 30.0, 31), p)
     assert not np.isfinite(h[-1])
-    assert np.all(np.isfinite(h[:1]))  # 1° in, still finite
+    assert np.isfinite(h[:2]).all()  # at 0° and 1° in, still finite
 
 
 def test_bouc_wen_plant_protocol_and_step_equals_simulate():

@@ -206,8 +206,10 @@ def test_no_friction_no_hysteresis():
     traj = SineTrajectory(amplitude_deg=(40.0,), offset_deg=(0.0,), phase_deg=(0.0,), periods=3)
     run = run_open_loop(cfg, 270.0, traj)
     d, a, m = run.theta_d_deg[:, 0], run.theta_deg[:, 0], run.evaluated
-    assert loop_width_deg(d, a, m) < 0.05
-    assert loop_area_deg2(d, a, m) < 1.0
+    # measured 5e-8° and 9e-4 deg²: quasi-static and frictionless, the loop is the
+    # motor's lag alone (a friction leak of μ ≈ 2e-4 passed the former 0.05° and 1 deg²)
+    assert loop_width_deg(d, a, m) < 1e-6
+    assert loop_area_deg2(d, a, m) < 1e-2
 
 
 def test_no_friction_stiff_wires_follow_kinematics_within_encoder_resolution():
@@ -367,14 +369,21 @@ def test_joint_damping_relaxes_a_step_by_implicit_euler(damping):
     assert abs(theta[-2] - rest) < 1e-12  # settled
     e = rest - theta[4:30]  # from the last tick before the step
     r = e[1:] / e[:-1]
-    np.testing.assert_allclose(r, r[0], rtol=1e-3)
+    np.testing.assert_allclose(r, r[0], rtol=1e-4)  # measured: 1.1e-5
     undamped = one_joint(friction_coefficient=0.0, tendon_ea_n=6000.0,
                          backbone_stiffness_nmm_per_rad=4.0)  # fmt: skip
     theta0 = TendonSheathPlant(undamped, 90.0).simulate(cmd).theta_deg[:, 0]
     # c = 0: there in one step, but for the geometry linearised about the previous angle
     assert theta0[5] == pytest.approx(rest, abs=1e-4) and e[1] > 0.3 * rest
-    # K·dt from the same spring, whatever the damping (0.0385 N·mm/rad·s here)
-    assert (1.0 / r[0] - 1.0) * damping == pytest.approx(0.03850, rel=2e-3)
+    # K·dt, whatever the damping. K at θ = 0: the backbone spring, plus both wires' axial
+    # stiffness EA/L on the lever arm d, plus the pretension acting on R − B:
+    # 4 + 2·(6000/1000)·1.5² + 5·(2.5 − 1) = 38.5 N·mm/rad (measured to 2.4e-5)
+    t, k = cfg.tendon, cfg.kinematics
+    stiffness = (t.backbone_stiffness_nmm_per_rad
+                 + 2.0 * t.tendon_ea_n / t.tendon_length_mm * k.hole_offset_mm**2
+                 + t.pretension_n * (k.rolling_radius_mm - k.hole_height_mm))  # fmt: skip
+    assert stiffness == pytest.approx(38.5)
+    assert (1.0 / r[0] - 1.0) * damping == pytest.approx(stiffness * cfg.dt_s, rel=1e-4)
 
 
 # Which elements are slack is part of each step's solution (physics.joint_step): a pattern

@@ -20,8 +20,8 @@ from endoservo.retrieval import (
 )
 
 # Tolerances, in one place.
-BACKEND_DIST_ATOL = 1e-5  # distances of two backends (they are in fact bit-identical)
 NAIVE_DIST_ATOL = 1e-9  # vs a float64 reference computed row by row
+FAISS_DIST_ATOL = 1e-5  # faiss (optional) vs brute force: float32 arithmetic
 
 BACKENDS = available_backends()
 
@@ -74,7 +74,10 @@ def test_kdtree_and_brute_force_agree(n: int, d: int, k: int) -> None:
     assert ref.distances.shape == (40, k) and ref.labels.shape == (40, k, 2)
     for name, res in results.items():
         np.testing.assert_array_equal(res.indices, ref.indices, err_msg=name)
-        np.testing.assert_allclose(res.distances, ref.distances, atol=BACKEND_DIST_ATOL)
+        if name == "faiss":  # its own float32 kernels
+            np.testing.assert_allclose(res.distances, ref.distances, atol=FAISS_DIST_ATOL)
+        else:  # kdtree: the same float64 distances as brute force, bit for bit
+            np.testing.assert_array_equal(res.distances, ref.distances, err_msg=name)
     assert np.all(np.diff(ref.distances, axis=1) >= 0)
     np.testing.assert_array_equal(ref.labels, labels[ref.indices])
     np.testing.assert_array_equal(ref.nearest_labels, labels[ref.indices[:, 0]])

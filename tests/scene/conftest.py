@@ -8,10 +8,12 @@ from endoservo.scene import CadRenderer, EndoscopeRenderer, SceneConfig
 
 #: Every numeric tolerance of tests/scene, by what it bounds.
 TOLERANCES: dict[str, float] = {
-    # RMS error of a CAD golden silhouette (0/1 pixels): 0.1 RMS = 1 % of pixels differ.
-    "golden_cad_rms": 0.1,
-    # RMS error of a downsampled endoscope golden frame, 8-bit digital numbers.
-    "golden_endoscope_rms_dn": 4.0,
+    # RMS error of a CAD golden silhouette (0/1 pixels) at 48x48: 0.03 RMS = 2 of 2304
+    # pixels differ (0 here; θ1 + 1° gives 0.047, so a 1° error fails).
+    "golden_cad_rms": 0.03,
+    # RMS error of a downsampled endoscope golden frame, 8-bit digital numbers (0.48 DN
+    # here; θ2 + 1° gives 2.3 DN and another frame's noise 2.9 DN, which both fail).
+    "golden_endoscope_rms_dn": 1.5,
     # IoU of the endoscope mask and the CAD silhouette when the geometry is identical.
     "iou_identical_geometry": 0.98,
     # The default mismatch must lower that IoU below this.

@@ -68,10 +68,10 @@ def test_endoscope_golden_64x48(endoscope: EndoscopeRenderer, tol) -> None:
 
 
 def test_golden_comparison_can_fail(cad: CadRenderer, tol) -> None:
-    """The CAD golden of one pose does not pass for another pose."""
+    """The CAD golden of one pose does not pass for a pose 1° away."""
     if REGEN_GOLDEN:
         pytest.skip("regenerating")
     golden = cv2.imread(str(GOLDEN_DIR / f"cad_48x48_{_name(*CAD_POSES[0])}.png"), 0)
-    other = cad.render(CAD_POSES[0][0] + 6.0, CAD_POSES[0][1], size=(48, 48)) * 255.0
+    other = cad.render(CAD_POSES[0][0] + 1.0, CAD_POSES[0][1], size=(48, 48)) * 255.0
     rms = float(np.sqrt(np.mean((golden.astype(float) - other) ** 2))) / 255.0
     assert rms > tol["golden_cad_rms"]
