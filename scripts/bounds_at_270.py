@@ -2,8 +2,8 @@
 the joint's viscous damping (the analysis behind the README's Table II note).
 
 Runs the reference sine (5 periods, the first discarded) closed loop on the ``paper``
-plant at 270° with the exact joint encoder as the measurement, so no estimator error is
-involved, and prints the hysteresis size per joint for:
+plant at 270° with the joint encoder (0.9° counts) as the measurement, so no estimator
+error is involved, and prints the hysteresis size per joint for:
 
 * ``none`` (open loop);
 * ``encoder-pid-30hz`` with the vision gains (what vision-pid could reach with a perfect
@@ -13,11 +13,12 @@ involved, and prints the hysteresis size per joint for:
 each on the profile as shipped and on the same profile with the joint damping set to
 ~0. It then sweeps the limit on |f| of the 1 kHz encoder PID (15°, 25°, 40°), printing
 for each the best θ2 over a small gain grid (about 40 s): 25° is better than 15°, but
-40° is worse again, so not even this exact 1 kHz feedback gets θ2 at 270° below about
-10.4°. With ``--oracle`` it then runs
+40° is worse again, so not even this 1 kHz encoder feedback gets θ2 at 270° below about
+10.5°. With ``--oracle`` it then runs
 :func:`~endoservo.experiments.bounds.preview_inversion`
 (the exact plant, its full state and 100 ms of preview, holding f as the compensators
-do): with |f| <= 15° at each of the paper's bends, and with |f| <= 25° and 40° at 270°.
+do; 4 periods of the sine, the first discarded, to keep it short): with |f| <= 15° at
+each of the paper's bends, and with |f| <= 25° and 40° at 270°.
 That is roughly what a controller with perfect knowledge could reach under each limit
 (it is greedy: an indication, not a proof).
 

@@ -1,16 +1,17 @@
 """What the pose estimator costs vision-pid, split into delay, white noise and the rest.
 
 Table II's vision-pid leaves more hysteresis than ``encoder-pid-30hz`` (the same PID on the
-exact joint angle at the camera's rate). This script runs vision-pid on the ``paper``
-plant with the Table II trajectory, but measured by a *synthetic* estimator instead of
-the camera and the networks: the true joint angle plus seeded white Gaussian noise, at
-full confidence, with and without the 10 ms delivery latency. It prints θ1 / θ2's
-hysteresis size per case, beside encoder-pid-30hz:
+joint encoder, 0.9° counts but no estimation error, at the camera's rate). This script
+runs vision-pid on the ``paper`` plant with the Table II trajectory, but measured by a
+*synthetic* estimator instead of the camera and the networks: the true joint angle plus
+seeded white Gaussian noise, at full confidence, with and without the 10 ms delivery
+latency. It prints θ1 / θ2's hysteresis size per case, beside encoder-pid-30hz:
 
 * delay alone (noise 0): what the 10 ms latency costs;
-* white noise of ``--noise-deg`` (default 0.9°, the θ2 estimation RMSE of Table II's
-  vision-pid trials), over ``--seeds`` seeds: what an estimator with the same RMS error
-  but independent from frame to frame would cost.
+* white noise of ``--noise-deg`` (θ1 and θ2; default 0.55° and 0.9°, the estimation
+  RMSE of Table II's vision-pid trials; one value sets both), over ``--seeds`` seeds:
+  what an estimator with the same RMS error but independent from frame to frame would
+  cost.
 
 What Table II's vision-pid leaves beyond the white-noise case comes from the structure of
 the real estimator's error, which white noise does not model: its pose-dependent bias
@@ -29,7 +30,7 @@ table used: the teleoperation master of seeds 1 and 2 (the README quotes seed 0;
 every pair), printing the worst seed per bend and joint.
 
     .venv/bin/python scripts/noise_vs_estimator.py                 # about 10 s
-    .venv/bin/python scripts/noise_vs_estimator.py --bend-deg 180 --noise-deg 1.5
+    .venv/bin/python scripts/noise_vs_estimator.py --bend-deg 180 --noise-deg 0.9 1.5
     .venv/bin/python scripts/noise_vs_estimator.py --tune          # about 1.5 min
     .venv/bin/python scripts/noise_vs_estimator.py --heldout       # about 6 min
     .venv/bin/python scripts/noise_vs_estimator.py --heldout --heldout-seed 3 --heldout-seed 4
@@ -203,7 +204,7 @@ def heldout(seeds: tuple[int, ...] = (1, 2)) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--bend-deg", type=float, action="append", default=None)
-    parser.add_argument("--noise-deg", type=float, default=0.9)
+    parser.add_argument("--noise-deg", type=float, nargs="+", default=list(ESTIMATOR_RMS_DEG))
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--tune", action="store_true", help="the gains' grid search")
     parser.add_argument("--noise-scale", type=float, action="append", default=None)
@@ -213,6 +214,9 @@ def main() -> None:
         help="teleop master seed of --heldout (repeat; default 1 and 2; 0 is the README's)",
     )  # fmt: skip
     args = parser.parse_args()
+    if len(args.noise_deg) > 2 or min(args.noise_deg) < 0:
+        parser.error(f"--noise-deg {args.noise_deg}: valid: one or two values (θ1, θ2) >= 0")
+    noise = tuple(args.noise_deg * 2)[:2]
     if args.heldout:
         seeds = tuple(args.heldout_seed or (1, 2))
         if any(s < 1 for s in seeds):
@@ -224,18 +228,18 @@ def main() -> None:
         return
 
     def show(label: str, sizes: list[float]) -> None:
-        print(f"  {label:<38} {sizes[0]:5.2f} / {sizes[1]:5.2f}")
+        print(f"  {label:<44} {sizes[0]:5.2f} / {sizes[1]:5.2f}")
 
     for bend in args.bend_deg or [0.0, 180.0]:
         print(f"bend {bend:g}°: hysteresis size θ1 / θ2, deg")
-        show("encoder-pid-30hz (exact, no delay)", hysteresis_sizes(bend, "encoder-pid-30hz"))
+        show("encoder-pid-30hz (encoder, no delay)", hysteresis_sizes(bend, "encoder-pid-30hz"))
         for latency_s in (0.0, 0.01):
             tag = f"{latency_s * 1e3:g} ms"
             show(f"vision-pid, noise 0, {tag}", hysteresis_sizes(
                 bend, "vision-pid", noise_deg=0.0, seed=0, latency_s=latency_s))  # fmt: skip
             for seed in range(args.seeds):
-                show(f"vision-pid, noise {args.noise_deg:g}°, {tag}, seed {seed}",
-                     hysteresis_sizes(bend, "vision-pid", noise_deg=args.noise_deg,
+                show(f"vision-pid, noise {noise[0]:g}/{noise[1]:g}°, {tag}, seed {seed}",
+                     hysteresis_sizes(bend, "vision-pid", noise_deg=noise,
                                       seed=seed, latency_s=latency_s))  # fmt: skip
 
 

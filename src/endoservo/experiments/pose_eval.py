@@ -8,7 +8,10 @@ Three cases, each reported as the RMSE of θ̂ − θ per joint:
 ``sine``
     The camera observes the true joint angle at 30 Hz along the reference sine (both
     joints at once, full ranges), rendered through the endoscope camera with motion blur
-    from the joint velocity (Fig. 7(c)-(d)).
+    from the joint velocity (Fig. 7(c)-(d)). Every frame from the start counts, the
+    sine's first period included: it blends in from rest at 0° (5 s of the default
+    preset's 20 s; all 3 s of the quick preset's), and since the estimator has no state,
+    those frames are estimates of real poses like any other, only nearer the centre.
 ``teleop``
     The same along a non-periodic, teleoperation-like trajectory (Fig. 7(e)-(f)).
 
@@ -30,7 +33,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from endoservo.dataset import Database
-from endoservo.errors import EndoservoError
+from endoservo.errors import EndoservoError, check_choice, check_positive, check_range
 from endoservo.estimation import FourNetworkEstimator
 from endoservo.experiments.master import teleop_trajectory
 from endoservo.experiments.sensors import EVAL_FRAME_OFFSET
@@ -43,6 +46,13 @@ FloatArray = NDArray[np.float64]
 
 #: Camera rate of the evaluation (Hz), as the paper's endoscope.
 CAMERA_RATE_HZ = 30.0
+#: The trajectory cases of Fig. 7 (besides ``training``).
+CASES = ("sine", "teleop")
+#: Shortest and longest evaluated trajectory (s): two frames (for the velocity), 1 h.
+MIN_DURATION_S = 2.0 / CAMERA_RATE_HZ
+MAX_DURATION_S = 3600.0
+#: Coarsest grid of the segmentation evaluation (deg): one pose per joint range.
+MAX_SEGMENTATION_STEP_DEG = 100.0
 #: How often (frames) a parallel evaluation reports its progress.
 PROGRESS_EVERY_FRAMES = 10
 
@@ -80,6 +90,8 @@ class TrajectoryEvaluation:
 
 def case_trajectory(case: str, duration_s: float, seed: int = 0) -> tuple[FloatArray, FloatArray]:
     """Frame times (F,) and true angles (F, 2) of an evaluation case at 30 Hz."""
+    check_choice("case", case, CASES)  # a misspelled case ran the teleop trajectory
+    check_range("duration_s", duration_s, MIN_DURATION_S, MAX_DURATION_S, " s")
     dt = 1.0 / CAMERA_RATE_HZ
     if case == "sine":
         periods = max(2, int(np.ceil(duration_s * 0.2)))
@@ -225,6 +237,7 @@ def evaluate_segmentation(
     The poses are a grid of ``step_deg`` over the paper's ranges; IoU is computed at the
     endoscope's full 640×480 resolution.
     """
+    check_positive("step_deg", step_deg, high=MAX_SEGMENTATION_STEP_DEG)
     cfg = config or SegmentationConfig()
     t1 = np.arange(THETA1_RANGE_DEG[0], THETA1_RANGE_DEG[1] + 1e-9, step_deg)
     t2 = np.arange(THETA2_RANGE_DEG[0], THETA2_RANGE_DEG[1] + 1e-9, step_deg)

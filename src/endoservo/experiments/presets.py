@@ -29,9 +29,14 @@ from typing import Any
 
 from endoservo.dataset import PAPER_THETA1_SPLITS, Database, DatabaseConfig, build_database
 from endoservo.embedding import SiameseConfig, TrainConfig
-from endoservo.errors import EndoservoError, check_choice, check_positive
+from endoservo.errors import EndoservoError, check_choice, check_positive, check_range
 from endoservo.estimation import FourNetworkEstimator, train_estimator
 from endoservo.estimation.estimator import training_jobs
+from endoservo.experiments.pose_eval import (
+    MAX_DURATION_S,
+    MAX_SEGMENTATION_STEP_DEG,
+    MIN_DURATION_S,
+)
 from endoservo.io import ensure_output_dir, replace_dir, staging_dir
 
 PRESET_NAMES = ("quick", "default", "paper")
@@ -71,9 +76,11 @@ class PosePreset:
     theta1_splits: tuple[tuple[float, float], ...] = PAPER_THETA1_SPLITS
 
     def __post_init__(self) -> None:
-        check_positive("eval_duration_s", self.eval_duration_s)
-        check_positive("eval_training_fraction", self.eval_training_fraction)
-        check_positive("segmentation_step_deg", self.segmentation_step_deg)
+        check_range("eval_duration_s", self.eval_duration_s, MIN_DURATION_S, MAX_DURATION_S, " s")
+        check_positive("eval_training_fraction", self.eval_training_fraction, high=1.0)
+        check_positive(
+            "segmentation_step_deg", self.segmentation_step_deg, high=MAX_SEGMENTATION_STEP_DEG
+        )
         if self.database.image_size != self.model.input_size:
             raise EndoservoError(
                 f"database image_size={self.database.image_size} differs from the model's "
