@@ -92,6 +92,11 @@ def test_estimate_on_grid(
     assert lo <= out.theta1_deg <= hi
     # an empty frame (no instrument) has confidence 0
     assert est.estimate(np.zeros((480, 640, 3), np.uint8)).confidence == 0.0
+    # the render the retrieval matched is the grid estimate, with sub-grid refinement too
+    assert out.retrieved_deg == (out.theta1_deg, out.theta2_deg)
+    refined = est.estimate(frame)
+    assert refined.retrieved_deg == out.retrieved_deg
+    assert (refined.theta1_deg, refined.theta2_deg) != refined.retrieved_deg  # off the grid
 
 
 def test_subgrid_refines_each_angle_within_half_a_step(
@@ -194,6 +199,9 @@ def test_segmentation_is_checked_and_numpy_numbers_save(
     construction and the second saves as a number."""
     _, est, _ = trained
     fields = dict(theta1_splits=est.theta1_splits, _features=est.features)
+    with pytest.raises(EndoservoError, match=r"provenance is not JSON-serialisable"):
+        est.save(tmp_path / "bad", provenance={"grid": np.arange(3)})
+    assert not (tmp_path / "bad").exists()  # refused before anything was written
     with pytest.raises(EndoservoError, match=r"segmentation=\{'work_width': 160\} is not a"):
         FourNetworkEstimator(est.theta1_net, est.theta2_nets, None, None,
                              segmentation={"work_width": 160}, **fields)  # fmt: skip

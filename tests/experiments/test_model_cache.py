@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import stat
@@ -60,6 +61,14 @@ def test_a_lost_race_returns_the_model_already_in_place(raced) -> None:
     for a, b in zip(again.theta1_net.state_dict().values(),
                     est.theta1_net.state_dict().values(), strict=True):  # fmt: skip
         assert torch.equal(a, b)
+
+
+def test_a_cached_model_records_the_preset_that_produced_it(raced) -> None:
+    """A user given only --model DIR can read its grid, architecture and training."""
+    _, _, target, _, _ = raced
+    record = json.loads((target / "estimator.json").read_text())
+    assert record["provenance"] == json.loads(json.dumps({"preset": presets.preset_summary(QUICK)}))
+    assert record["provenance"]["preset"]["database"]["step_deg"] == 10.0
 
 
 def test_cache_directories_follow_the_umask_not_mkdtemp(raced) -> None:

@@ -48,7 +48,9 @@ A directory holding ``theta1/`` and ``theta2_<k>/`` (each a
 :func:`~endoservo.embedding.save_model` directory: safetensors + JSON),
 ``features.safetensors`` (the precomputed CAD features and labels of every net) and
 ``estimator.json`` (format, version, splits, margin, segmentation config, index backend,
-``subgrid``, image size, and the SHA-256 of the features file and of each net's weights).
+``subgrid``, image size, the SHA-256 of the features file and of each net's weights, and
+``provenance``: what the caller says produced it, e.g. the preset's database grid,
+architecture and training config, which ``ensure_model`` records).
 ``save`` removes an existing ``estimator.json`` first and writes it last, so a save
 interrupted over an earlier estimator leaves a directory that ``load`` refuses, never a
 mix of two saves.
@@ -57,10 +59,11 @@ mix of two saves.
 from __future__ import annotations
 
 import hashlib
+import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -126,12 +129,16 @@ class PoseEstimate:
         In [0, 1]; see the module docstring.
     ms
         Wall time of the estimate, milliseconds.
+    retrieved_deg
+        The grid angles (θ1, θ2) of the CAD render the θ2 network matched: what the
+        retrieval found, before any sub-grid refinement (None if not recorded).
     """
 
     theta1_deg: float
     theta2_deg: float
     confidence: float
     ms: float
+    retrieved_deg: tuple[float, float] | None = None
 
 
 def parabola_vertex_deg(angles_deg: np.ndarray, sq_dist: np.ndarray) -> float:
@@ -437,9 +444,7 @@ class FourNetworkEstimator:
         t_seg = time.perf_counter()
         est = self.estimate_mask(mask)
         self.last_stage_ms = {"segmentation": (t_seg - t0) * 1e3, **self.last_stage_ms}
-        return PoseEstimate(
-            est.theta1_deg, est.theta2_deg, est.confidence, (time.perf_counter() - t0) * 1e3
-        )
+        return replace(est, ms=(time.perf_counter() - t0) * 1e3)
 
     def estimate_mask(self, mask: np.ndarray) -> PoseEstimate:
         """Estimate the joint angles from a binary mask already at the nets' input size.
@@ -487,15 +492,25 @@ class FourNetworkEstimator:
             "search_theta2": (t4 - t3) * 1e3,
             "subgrid": (t5 - t4) * 1e3,
         }
-        return PoseEstimate(theta1, theta2, conf, (t5 - t0) * 1e3)
+        retrieved = (float(r2.nearest_labels[0, 0]), float(r2.nearest_labels[0, 1]))
+        return PoseEstimate(theta1, theta2, conf, (t5 - t0) * 1e3, retrieved)
 
     # ------------------------------------------------------------------ files
 
     def _net_dirs(self) -> list[str]:
         return ["theta1"] + [f"theta2_{k}" for k in range(1, len(self.theta2_nets) + 1)]
 
-    def save(self, path_dir: str | Path) -> Path:
-        """Write the estimator to ``path_dir`` (see the module docstring); returns it."""
+    def save(self, path_dir: str | Path, provenance: dict[str, Any] | None = None) -> Path:
+        """Write the estimator to ``path_dir`` (see the module docstring); returns it.
+
+        ``provenance`` (JSON-serialisable) is stored as the record's ``provenance``, for a
+        reader of the directory; :meth:`load` does not need it.
+        """
+        provenance = {} if provenance is None else provenance
+        try:  # before anything is removed or written
+            json.dumps(provenance)
+        except (TypeError, ValueError) as exc:
+            raise EndoservoError(f"provenance is not JSON-serialisable: {exc}") from None
         directory = ensure_output_dir(path_dir, "path_dir")
         # NumPy scalars (SegmentationConfig takes np.float32(40)) as JSON numbers
         segmentation = {
@@ -524,6 +539,7 @@ class FourNetworkEstimator:
             "segmentation": segmentation,
             "features_sha256": hashlib.sha256(data).hexdigest(),
             "nets_sha256": nets_sha256,
+            "provenance": provenance,
         }
         write_json_atomic(directory / _META, record)
         return directory

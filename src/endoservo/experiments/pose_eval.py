@@ -294,7 +294,9 @@ def strip_examples(
         frame = renderer.render(a, b, frame_index=EVAL_FRAME_OFFSET + k)
         mask = segment(frame.image, estimator.segmentation, output_shape=(s, s))
         est = estimator.estimate_mask(mask)
-        render = cad.render(est.theta1_deg, est.theta2_deg, size=(s, s))
+        # the render the retrieval matched (a grid pose of X^r), not one at the refined angles
+        matched = est.retrieved_deg or (est.theta1_deg, est.theta2_deg)
+        render = cad.render(*matched, size=(s, s))
         out.append(
             StripExample(frame.image, mask, render, (a, b), (est.theta1_deg, est.theta2_deg))
         )

@@ -206,7 +206,7 @@ def ensure_model(
     )
     tmp = staging_dir(target.parent, f".{target.name}.")
     try:
-        est.save(tmp)
+        est.save(tmp, provenance={"preset": preset_summary(preset)})
         try:
             os.replace(tmp, target)
         except OSError:
