@@ -61,9 +61,12 @@ def test_one_update_matches_the_hand_computed_law() -> None:
     assert c.correction_deg[0] == pytest.approx(f - eps * sigma, abs=EXACT)
 
 
-def test_without_adaptation_it_is_the_vision_pid() -> None:
+@pytest.mark.parametrize("between_frames", ["hold", "reevaluate"])
+def test_without_adaptation_it_is_the_vision_pid(between_frames: str) -> None:
+    """Also when the PID re-evaluates every tick: the feed-forward ticks it as VisionPID's
+    own command does."""
     cfg = AdaptiveFeedForwardConfig(adaptation_rate_per_s=0.0)
-    pid = PIDConfig()
+    pid = PIDConfig(between_frames=between_frames)
     ff, ref = AdaptiveFeedForwardPID(pid, SCHEDULE, cfg), VisionPID(pid, SCHEDULE)
     rng = np.random.default_rng(0)
     for k in range(400):

@@ -36,6 +36,50 @@ def test_correction_is_held_between_updates_and_uses_theta_d_at_the_update_tick(
     assert c.command(P - 1, theta_d, out) is out
 
 
+def test_reevaluate_runs_the_pi_every_tick_on_the_current_theta_d_hand_computed():
+    """Eq. 9's θ_err[j, i−1] = θ_d[j] − θ̂[i−1]: the update itself takes no integrator
+    step; each tick then adds Ki·dt·e and re-evaluates Kp·e on the current θ_d."""
+    c = pid(between_frames="reevaluate", ki=(10.0, 10.0))
+    assert c.update(0, np.array([0.0, 0.0]), np.array([-1.0, 2.0]), 1.0)
+    np.testing.assert_allclose(c.correction_deg, [0.5, -1.0])  # Kp·e, z = 0
+    np.testing.assert_allclose(c.command(1, np.array([0.3, 0.0])), [0.3 + 0.65 + 0.013, -1.02])
+    np.testing.assert_allclose(c.integrator_deg, [0.013, -0.02])
+    np.testing.assert_allclose(c.command(2, np.array([0.6, 0.0])), [0.6 + 0.8 + 0.029, -1.04])
+    # the next estimate: P on its error, the integrator as the ticks left it
+    assert c.update(P, np.array([0.6, 0.0]), np.array([0.6, 0.5]), 1.0, captured_tick=P)
+    np.testing.assert_allclose(c.correction_deg, [0.0 + 0.029, 0.5 * -0.5 - 0.04])
+    hold = pid(ki=(10.0, 10.0))  # the default: one Ki·h·e step per update, f held
+    assert hold.update(0, np.array([0.0, 0.0]), np.array([-1.0, 2.0]), 1.0)
+    f = hold.correction_deg.copy()
+    np.testing.assert_allclose(f, [0.5 + 10.0 * H_S, -1.0 - 20.0 * H_S])
+    np.testing.assert_allclose(hold.command(1, np.array([0.3, 0.0])), np.array([0.3, 0.0]) + f)
+
+
+def test_reevaluate_keeps_the_clamp_holds_after_a_rejection_and_ignores_nan():
+    c = pid(between_frames="reevaluate", ki=(50.0, 50.0), limit_deg=(5.0, 5.0))
+    assert c.update(0, np.zeros(2), np.array([-3.0, 3.0]), 1.0)
+    for tick in range(1, 2000):  # e = ±3° for 2 s: the integrator alone would reach 300°
+        c.command(tick, np.zeros(2))
+        assert np.all(np.abs(c.correction_deg) <= 5.0)
+    np.testing.assert_allclose(c.correction_deg, [5.0, -5.0])
+    np.testing.assert_allclose(c.integrator_deg, [5.0 - 1.5, -5.0 + 1.5])  # onto the limit
+    assert not c.update(2000, np.zeros(2), None, 0.0)  # a lost frame: f held from now on
+    f = c.correction_deg.copy()
+    for tick in range(2001, 2100):
+        c.command(tick, np.array([20.0, -20.0]))
+    np.testing.assert_array_equal(c.correction_deg, f)
+    assert c.update(2100, np.zeros(2), np.array([1.0, 1.0]), 1.0, captured_tick=2100)
+    before = c.integrator_deg
+    out = c.command(2101, np.array([np.nan, 0.0]))  # a NaN master joint: no step on it
+    assert np.isfinite(out).all()
+    assert c.integrator_deg[0] == before[0] and c.integrator_deg[1] != before[1]
+
+
+def test_between_frames_is_checked():
+    with pytest.raises(EndoservoError, match=r"between_frames='tick' is unknown; valid: hold, re"):
+        PIDConfig(between_frames="tick")
+
+
 def test_correction_and_command_are_clamped():
     c = pid(joint_limits=JointLimits(low_deg=(-10.0, -90.0), high_deg=(60.0, 90.0)))
     c.update(0, np.array([50.0, -80.0]), np.array([-50.0, 80.0]), 1.0)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from closed_loop_doubles import BlankCamera, OracleEstimator, RecordingRenderer, SlowEstimator
 
+from endoservo.control import PIDConfig
 from endoservo.errors import EndoservoError
 from endoservo.experiments.closed_loop import (
     ClosedLoopConfig,
@@ -152,12 +153,17 @@ def test_the_sampling_check_does_not_loosen_with_the_length(plant):
     check_trajectory((np.linspace(0.001, 800.0, n), zeros), plant)
 
 
-@pytest.mark.parametrize("compensator", ["vision-pid", "encoder-pid-30hz", "model-ff"])
-def test_segmented_run_equals_the_tick_by_tick_loop(plant, compensator):
+@pytest.mark.parametrize(
+    ("compensator", "between_frames"),
+    [("vision-pid", "hold"), ("encoder-pid-30hz", "hold"), ("model-ff", "hold"),
+     ("vision-pid", "reevaluate"), ("encoder-pid-30hz", "reevaluate")],
+)  # fmt: skip
+def test_segmented_run_equals_the_tick_by_tick_loop(plant, compensator, between_frames):
     """The runner advances the plant a segment at a time; the result must be the loop of
     the module docstring run one tick at a time (to rounding)."""
     t, d = short(700)
-    cfg = ClosedLoopConfig(compensator=compensator, observe_vision=False)
+    cfg = ClosedLoopConfig(compensator=compensator, observe_vision=False,
+                           pid=PIDConfig(between_frames=between_frames))  # fmt: skip
     res = run_closed_loop(plant, (t, d), cfg, camera=BlankCamera(),
                           estimator=OracleEstimator(plant, 1.0, seed=4))  # fmt: skip
 

@@ -83,6 +83,7 @@ def test_keys_override_the_defaults_and_nested_objects_override_in_part():
         # an int too large for a float (JSON writes all its digits): named, no traceback
         ({"pid": {"limit_deg": [10**400, 15]}}, r"pid: limit_deg=.* too large for a float"),
         ({"pid": {"joint_limits": {"low_deg": [-(10**400), 0]}}}, r"low_deg=.* too large"),
+        ({"pid": {"between_frames": "tick"}}, r"pid: between_frames='tick' is unknown"),
         # a boolean latency was read as 0 s by `latency_s or 0.0`
         ({"latency_s": False}, r"latency_s=False is not a number"),
         ({"adaptive_ff": {"adaptation_rate_per_s": "1"}}, r"adaptation_rate_per_s='1' is not a"),

@@ -218,6 +218,7 @@ class AdaptiveFeedForwardPID:
         if out is None:
             out = np.empty(self.n_joints)
         d = np.asarray(theta_d_deg, dtype=np.float64)
+        self.pid.advance(d)  # the PID's tick (between_frames="reevaluate"; else nothing)
         finite = np.isfinite(d)
         sigma = self._sigma
         if finite.all():

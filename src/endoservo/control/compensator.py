@@ -7,9 +7,18 @@
     \\qquad \\theta_{err} = \\theta_d - \\hat\\theta                     \\quad (7, 8)
 
 The control loop runs at the control rate (1 kHz); θ̂ arrives at the vision rate (30 Hz),
-some latency after its frame was captured. f is recomputed only when an estimate arrives
-and is held in between (Eq. 9); the error of an update uses θ_d at the update tick (the
-tick at which the estimate is delivered), as Eq. 9 writes it.
+some latency after its frame was captured. By default (``between_frames="hold"``) f is
+recomputed only when an estimate arrives and is held in between; the error of an update
+uses θ_d at the update tick (the tick at which the estimate is delivered).
+
+Eq. 9 can also be read more literally: between frames it writes
+``θ_c[j] = θ_d[j] + f(θ_err[j, i−1])`` with ``θ_err[j, i−1] = θ_d[j] − θ̂[i−1]``, the
+error of the *current* θ_d and the last estimate. ``between_frames="reevaluate"`` does
+that: after an accepted estimate, every control tick re-evaluates the proportional term
+on ``θ_d[j] − θ̂`` and steps the integrator by ``Ki·dt·(θ_d[j] − θ̂)`` (with the same
+anti-windup, at h = dt), instead of one ``Ki·h·e_n`` step per frame; the derivative term
+is the one of the last update (Kd is 0 by default). After a rejected estimate f is held
+and decays as in ``"hold"`` until the next accepted one: a stale θ̂ is not integrated.
 
 Discretisation (per update n, interval h_n since the last accepted estimate, in s):
 
@@ -86,6 +95,8 @@ RATE_TOLERANCE = 0.02
 MIN_VISION_RATE_HZ = 0.1
 #: Anti-windup schemes of :class:`PIDConfig`.
 ANTI_WINDUP = ("conditional", "back-calculation", "none")
+#: What :class:`VisionPID` does between two estimates (module docstring).
+BETWEEN_FRAMES = ("hold", "reevaluate")
 
 
 def per_joint(
@@ -197,6 +208,10 @@ class PIDConfig:
         The estimator's own frame-to-frame scatter the gate allows for (deg).
     joint_limits
         The range θ_c is clamped to; ``None``: ±90° for every joint.
+    between_frames
+        ``"hold"``: f is held between estimates (the default, as the defaults were
+        tuned); ``"reevaluate"``: the PI part is re-evaluated every control tick on the
+        current θ_d and the last estimate, Eq. 9's ``θ_err[j, i−1]`` (module docstring).
 
     Notes
     -----
@@ -222,8 +237,10 @@ class PIDConfig:
     max_joint_speed_deg_s: float | None = 150.0
     gate_margin_deg: float = 6.0
     joint_limits: JointLimits | None = None
+    between_frames: str = "hold"
 
     def __post_init__(self) -> None:
+        check_choice("between_frames", self.between_frames, BETWEEN_FRAMES)
         kp = per_joint("kp", self.kp)
         n = len(kp)
         ki = per_joint("ki", self.ki, n, "kp")
@@ -465,6 +482,7 @@ class VisionPID:
         cutoff = config.derivative_cutoff_hz
         self._tau_d = None if cutoff is None else 1.0 / (2.0 * math.pi * cutoff)
         self._fresh_gap_s = 2.0 * self._period_s + 0.5 * self._dt_s
+        self._reevaluate = config.between_frames == "reevaluate"
         self._f = np.zeros(n)
         self._f_view = self._f.view()
         self._f_view.flags.writeable = False
@@ -492,6 +510,8 @@ class VisionPID:
         self._zs = [0.0] * self._n
         self._e_prev = [0.0] * self._n
         self._des = [0.0] * self._n
+        #: The last accepted estimate, while "reevaluate" re-evaluates f on it (else None).
+        self._held_theta: list[float] | None = None
         self._last_cmd[:] = np.clip(0.0, self._lo, self._hi)
         self._last_good_sample: int | None = None  # capture tick of the last accepted
         self._last_update_tick: int | None = None
@@ -516,6 +536,7 @@ class VisionPID:
             self._zs = [z * decay for z in self._zs]
         self.last_hold_decay = decay
         self._last_update_tick = tick
+        self._held_theta = None  # hold (and decay) f until the next accepted estimate
         self.rejected += 1
         return False
 
@@ -591,31 +612,22 @@ class VisionPID:
         fresh = last is None or gap > self._fresh_gap_s
         h = self._period_s if fresh else min(gap, self._period_s)
         a = 0.0 if self._tau_d is None or fresh else self._tau_d / (self._tau_d + gap)
-        mode = self._mode
-        pull = 1.0 if self._tracking_s is None else min(h / self._tracking_s, 1.0)
         zs, des = self._zs[:], self._des[:]
         fs = [0.0] * n
+        h_step = 0.0 if self._reevaluate else h  # "reevaluate" integrates in advance()
         for j in range(n):
-            ej, lim, z = e[j], self._limits[j], self._zs[j]
+            ej, lim = e[j], self._limits[j]
             de = 0.0 if fresh else a * des[j] + (1.0 - a) * (ej - self._e_prev[j]) / gap
             pd = self._kps[j] * ej + self._kds[j] * de
-            zc = z + self._kis[j] * h * ej
-            raw = pd + zc
-            if mode == "conditional":
-                if raw > lim and ej > 0.0:
-                    zc = max(z, lim - pd)
-                elif raw < -lim and ej < 0.0:
-                    zc = min(z, -lim - pd)
-                zc = min(max(zc, -lim), lim)
-            elif mode == "back-calculation":
-                zc += pull * (min(max(raw, -lim), lim) - raw)
-                zc = min(max(zc, -lim), lim)
+            zc = self._integrate(j, ej, pd, h_step)
             zs[j], des[j] = zc, de
             fs[j] = min(max(pd + zc, -lim), lim)
         if not all(math.isfinite(x) for x in (*zs, *fs, *des)):  # overflow: never let it out
             return self._reject(tick)
         self._zs, self._des, self._e_prev = zs, des, e
         self._f[:] = fs
+        if self._reevaluate:
+            self._held_theta = theta
         self._gate_ref, self._gate_candidate = (sample, theta), None
         self._last_good_sample = sample
         self._last_update_tick = tick
@@ -626,17 +638,54 @@ class VisionPID:
     def command(
         self, tick: int, theta_d_deg: FloatArray, out: FloatArray | None = None
     ) -> FloatArray:
-        """θ_c = θ_d + f (Eq. 7, f held between updates), clamped to the joint limits.
+        """θ_c = θ_d + f (Eq. 7; f as :meth:`advance` leaves it), clamped to the joint limits.
 
         A NaN θ_d joint takes its last command (0 at first) and an infinite one its joint
         limit, so that the output is always finite (a trial's master trajectory is
         checked finite before it starts).
         """
         check_theta_d(theta_d_deg, self._n)
+        self.advance(theta_d_deg)
         if out is None:
             out = np.empty(self.n_joints)
         np.add(theta_d_deg, self._f, out=out)
         return clamp_command(out, self._lo, self._hi, self._last_cmd)
+
+    def advance(self, theta_d_deg: FloatArray) -> None:
+        """One control tick of ``between_frames="reevaluate"``: the PI part on
+        ``θ_d − θ̂`` with the last accepted θ̂ (nothing in ``"hold"``, or while f is held
+        after a rejected estimate). A non-finite θ_d joint leaves its f and integrator
+        as they are."""
+        theta = self._held_theta
+        if theta is None:
+            return
+        for j in range(self._n):
+            ej = float(theta_d_deg[j]) - theta[j]
+            if not math.isfinite(ej):
+                continue
+            lim = self._limits[j]
+            pd = self._kps[j] * ej + self._kds[j] * self._des[j]
+            zc = self._integrate(j, ej, pd, self._dt_s)
+            self._zs[j] = zc
+            self._f[j] = min(max(pd + zc, -lim), lim)
+
+    def _integrate(self, j: int, ej: float, pd: float, h: float) -> float:
+        """Joint ``j``'s integrator after a step ``Ki·h·e_j`` beside the P and D terms
+        ``pd``, with the anti-windup of the config (module docstring)."""
+        lim, z = self._limits[j], self._zs[j]
+        zc = z + self._kis[j] * h * ej
+        raw = pd + zc
+        if self._mode == "conditional":
+            if raw > lim and ej > 0.0:
+                zc = max(z, lim - pd)
+            elif raw < -lim and ej < 0.0:
+                zc = min(z, -lim - pd)
+            zc = min(max(zc, -lim), lim)
+        elif self._mode == "back-calculation":
+            pull = 1.0 if self._tracking_s is None else min(h / self._tracking_s, 1.0)
+            zc += pull * (min(max(raw, -lim), lim) - raw)
+            zc = min(max(zc, -lim), lim)
+        return zc
 
 
 def check_theta_d(theta_d_deg: FloatArray, n_joints: int) -> None:
