@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import replace
 
 import cv2
@@ -104,11 +105,21 @@ def test_cad_canvas_samples_every_output_pixel_supersample_times_both_ways(
     assert min(step_u, step_v) >= 0.99 * s, (step_u, step_v)
 
 
-def test_a_cad_size_whose_canvas_would_not_fit_is_named() -> None:
+def test_a_cad_size_whose_canvas_would_not_fit_is_named(monkeypatch) -> None:
+    """Before its lens map is built: at 2048x2048 that took GBs and minutes first."""
+    from endoservo.scene import lens
+
+    def never(*args, **kwargs):
+        raise AssertionError("the lens map was built before the size was checked")
+
+    monkeypatch.setattr(lens.LensMap, "build", classmethod(never))
     cad = CadRenderer(replace(SceneConfig(), cad_supersample=4))
     try:
-        with pytest.raises(EndoservoError, match=r"size=\(2048, 4\) with cad_supersample=4 needs"):
-            cad.render(0.0, 0.0, size=(2048, 4))
+        for size in ((2048, 4), (2048, 2048)):
+            with pytest.raises(
+                EndoservoError, match=re.escape(f"size={size} with cad_supersample=4")
+            ):
+                cad.render(0.0, 0.0, size=size)
     finally:
         cad.close()
 
@@ -340,21 +351,6 @@ def test_motion_blur_of_a_fast_joint_at_its_limit_stops_at_the_limit(
     # the same as an exposure from 90 - 2500 * 0.015 / 2 = 52.5° to exactly 90°
     inside = endoscope._tip_motion_px(71.25, 0.0, 37.5 / exposure_s, 0.0)
     assert (du, dv) == pytest.approx(inside, abs=1e-6)
-
-
-def test_a_cad_size_too_large_is_refused_before_its_lens_map_is_built(monkeypatch) -> None:
-    from endoservo.scene import lens
-
-    def never(*args, **kwargs):
-        raise AssertionError("the lens map was built first (GBs at this size)")
-
-    monkeypatch.setattr(lens.LensMap, "build", classmethod(never))
-    cad = CadRenderer(replace(SceneConfig(), cad_supersample=4))
-    try:
-        with pytest.raises(EndoservoError, match=r"size=\(2048, 2048\) with cad_supersample=4"):
-            cad.render(0.0, 0.0, size=(2048, 2048))
-    finally:
-        cad.close()
 
 
 def test_jpeg_is_the_last_stage_and_its_error_falls_with_quality() -> None:
