@@ -50,3 +50,32 @@ def test_realtime_factor_without_capture_takes_out_exactly_the_capture_time():
     assert sim_s / out["realtime_factor_without_capture"] == pytest.approx(wall_s - capture_s)
     assert out["realtime_factor_without_capture"] > out["realtime_factor"]
     assert sim_s / out["realtime_factor"] == pytest.approx(wall_s)
+
+
+def test_lost_frames_are_not_counted_as_zero_millisecond_captures():
+    """Dropped frames took no capture or estimate; with 60 % of them the medians read 0."""
+    from endoservo.experiments.closed_loop import ClosedLoopConfig
+
+    plant = TendonSheathPlant(load_profile("paper").plant, 180.0)
+    cfg = ClosedLoopConfig(frame_drop_probability=0.6, seed=1)
+    out = run_loop_benchmark(
+        plant, SlowCamera(0.005), OracleEstimator(plant, 2.0), config=cfg, duration_s=0.5
+    )
+    assert out["capture_ms_p50"] >= 5.0
+
+
+def test_the_warm_up_renders_and_estimates_outside_the_timed_loop():
+    """The untimed warm-up uses the camera's renderer, never the camera: its frames (and
+    their frame-to-frame motion blur) are the timed loop's alone."""
+    from closed_loop_doubles import RecordingRenderer
+
+    class RenderingCamera(BlankCamera):
+        def __init__(self) -> None:
+            super().__init__()
+            self.renderer = RecordingRenderer()
+
+    plant = TendonSheathPlant(load_profile("paper").plant, 180.0)
+    camera = RenderingCamera()
+    out = run_loop_benchmark(plant, camera, OracleEstimator(plant, 2.0), duration_s=0.5)
+    assert camera.renderer.calls == [(0.0, 0.0, 0.0, 0.0, 0)]  # the warm-up's one frame
+    assert camera.frames == list(range(16)) and out["frames"] == 16  # frames 0-15, no more

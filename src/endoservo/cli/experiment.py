@@ -74,7 +74,6 @@ def experiment(
         VISION_COMPENSATORS,
         closed_loop_metrics,
         evaluation_mask,
-        sine_evaluation_mask,
     )
     from endoservo.experiments.master import load_master_csv, teleop_trajectory
     from endoservo.experiments.pose_eval import check_backgrounds
@@ -129,11 +128,8 @@ def experiment(
             prof.plant, sheath_deg, cfg, traj, estimator=estimator, background=background,
             trial=seed,
         )  # fmt: skip
-    mask = (
-        sine_evaluation_mask(res.t_s, sine)
-        if trajectory == "sine"
-        else evaluation_mask(res.t_s, min(DISCARD_S, 0.2 * res.t_s[-1]))
-    )
+    discard_s = sine.period_s if trajectory == "sine" else min(DISCARD_S, 0.2 * res.t_s[-1])
+    mask = evaluation_mask(res.t_s, discard_s)
     rows = closed_loop_metrics(res, mask)
     console.print(
         rows_table(
@@ -154,13 +150,13 @@ def experiment(
         cols[f"motor{j + 1}a_deg"] = res.motor_deg[:, j, 0]
         cols[f"motor{j + 1}b_deg"] = res.motor_deg[:, j, 1]
     _write_csv(csv, cols, every=1)
-    loop_traj = sine if trajectory == "sine" else dataclasses.replace(sine, periods=2)
-    fig = plot_fig8(
+    fig = plot_fig8(  # the loop the metrics evaluated: the same lead-in left out
         {(float(sheath_deg), compensator): res},
         [sheath_deg],
-        loop_traj,
+        sine,
         loop_png,
         [compensator],
+        discard_s=discard_s,
     )
     console.print(f"wrote {csv} and {fig}")
     maybe_write_json(

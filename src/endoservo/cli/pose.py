@@ -233,7 +233,8 @@ def run_pose_evaluation(est, preset_name: str, backgrounds: list[str], out: Path
     rows = pose_rows(evals)
     figures: dict[str, str] = {}
     if out is not None:
-        for bg in {e.background for e in evals if e.case != "training"}:
+        # in the order of the backgrounds (a set's order changed with the hash seed)
+        for bg in dict.fromkeys(e.background for e in evals if e.case != "training"):
             sel = [e for e in evals if e.background == bg]
             name = f"fig7_{figure_label(bg)}"
             figures[name] = plot_fig7(sel, out / f"{name}.png", f"Fig. 7, {bg}").name

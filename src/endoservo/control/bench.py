@@ -18,6 +18,8 @@ import numpy as np
 from endoservo.errors import check_range
 from endoservo.experiments.trajectories import SineTrajectory
 
+#: Ticks of the untimed warm-up before a loop benchmark.
+WARMUP_TICKS = 100
 #: Accepted simulated durations of a loop benchmark (s).
 DURATION_RANGE_S: tuple[float, float] = (0.01, 3600.0)
 
@@ -112,6 +114,17 @@ def run_loop_benchmark(
     steps = min(len(t_s), max(round(dur / plant.dt_s), 1))
     t_s, theta_d = t_s[:steps], theta_d[:steps]
 
+    # untimed: the first calls of the plant's kernels, of the renderer and of the estimator
+    # cost what a running loop does not (a bare step loop 96 µs cold against 61 warm)
+    warm = theta_d[: min(steps, WARMUP_TICKS)]
+    plant.reset()
+    for cmd in warm:
+        plant.step(cmd)
+    plant.reset()
+    plant.simulate(warm)
+    renderer = getattr(camera, "renderer", None)  # not the camera itself: it keeps state
+    if renderer is not None and estimator is not None:
+        estimator.estimate(renderer.render(0.0, 0.0).image)
     plant.reset()
     step = plant.step
     t0 = time.perf_counter()
@@ -126,8 +139,11 @@ def run_loop_benchmark(
     sim_s = steps * plant.dt_s
     frames = int(result.capture_ticks.size)
 
+    kept = ~result.dropped  # a lost frame took no capture or estimate (0 ms): left out
+
     def pct(values: np.ndarray, q: float) -> float:
-        return float(np.percentile(values, q)) if values.size else float("nan")
+        v = values[kept]
+        return float(np.percentile(v, q)) if v.size else float("nan")
 
     return {
         "compensator": config.compensator,
