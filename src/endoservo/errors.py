@@ -116,6 +116,20 @@ def check_int(name: str, value: int, low: int, high: int | None = None) -> int:
     return v
 
 
+def plain_numbers(config: Any) -> None:
+    """Replace each NumPy scalar field of the frozen dataclass ``config`` by the Python
+    number it holds (after its checks, which accept both).
+
+    A config keeps the values it was given; ``np.int64(16)`` would then fail in
+    ``json.dumps`` when its database, checkpoint or model is written (after the work),
+    and hash differently from ``16`` in a cache key.
+    """
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if isinstance(value, np.generic):
+            object.__setattr__(config, f.name, value.item())
+
+
 def check_choice(name: str, value: str, choices: Iterable[str]) -> str:
     """Return ``value`` if it is one of ``choices``, else raise."""
     options = list(choices)

@@ -283,3 +283,11 @@ def test_a_cache_root_that_is_a_file_is_named(tmp_path):
     (tmp_path / "afile").write_text("not a directory")
     with pytest.raises(EndoservoError, match=r"database cache directory=.*afile"):
         build_database(CFG, tmp_path / "afile", progress=False)
+
+
+def test_numpy_numbers_are_stored_as_python_numbers() -> None:
+    """np.int64(16) rendered the whole database and then failed in json.dumps; it also
+    hashed differently from 16, so the same config had two cache keys."""
+    cfg = DatabaseConfig(step_deg=25.0, image_size=np.int64(16), seed=np.int64(0))
+    assert type(cfg.image_size) is int and type(cfg.seed) is int
+    assert cfg.config_hash() == DatabaseConfig(step_deg=25.0, image_size=16, seed=0).config_hash()

@@ -103,6 +103,13 @@ def test_xavier_init_and_zero_biases() -> None:
                 assert float(w.std()) == pytest.approx(std, rel=XAVIER_STD_RTOL)
 
 
+def test_numpy_sizes_become_python_ints() -> None:
+    """SiameseConfig(input_size=np.int64(32)) failed inside architecture_hash."""
+    cfg = SiameseConfig(**{**SMALL.to_dict(), "input_size": np.int64(32), "dropout": np.float32(0)})
+    assert type(cfg.input_size) is int and type(cfg.dropout) is float
+    assert architecture_hash(cfg) == architecture_hash(SMALL)
+
+
 def test_architecture_hash_tracks_shapes_only() -> None:
     h = architecture_hash(SMALL)
     assert h == architecture_hash(SiameseConfig(**{**SMALL.to_dict()}))

@@ -228,6 +228,9 @@ def test_corrupted_checkpoint_is_refused(small_pairs, tmp_path: Path) -> None:
         (lambda r: r.update(tensors_file="../x.safetensors"), r"tensors_file='../x.safetensors'"),
         (lambda r: r.update(history={"loss": [1.0]}), r"history=\{'loss': \[1.0\]\}"),
         (lambda r: r["history"].update(loss=["x"]), r"history holds a non-number"),
+        # these two failed with an AttributeError and a TypeError
+        (lambda r: r.update(compat=[]), r"compat=\[\] is not a record of configs"),
+        (lambda r: r["compat"].update(train=None), r"compat=.* is not a record of configs"),
     ],
 )
 def test_a_checkpoint_record_that_does_not_vouch_for_its_state_is_refused(
@@ -281,6 +284,15 @@ def test_input_checks(small_pairs) -> None:
 def test_bad_train_config_is_refused(kwargs: dict[str, object], match: str) -> None:
     with pytest.raises(EndoservoError, match=match):
         TrainConfig(**kwargs)  # type: ignore[arg-type]
+
+
+def test_numpy_numbers_become_python_numbers() -> None:
+    """np.int64(7) passed the checks and then failed in the first epoch's checkpoint
+    (json.dumps), after a whole epoch of training."""
+    cfg = TrainConfig(batch_size=np.int64(7), seed=np.int64(3), lr=np.float32(0.5))
+    assert type(cfg.batch_size) is int and type(cfg.seed) is int and type(cfg.lr) is float
+    assert json.loads(json.dumps(cfg.to_dict()))["batch_size"] == 7
+    assert cfg == TrainConfig(batch_size=7, seed=3, lr=float(np.float32(0.5)))
 
 
 def test_paper_defaults() -> None:

@@ -191,6 +191,14 @@ def test_save_onto_a_file_is_a_clear_error(
             trained[1].save(target)
 
 
+def test_train_estimator_names_a_config_of_the_wrong_type(
+    trained: tuple[Database, FourNetworkEstimator, Path], tmp_path: Path
+) -> None:
+    db = trained[0]
+    with pytest.raises(EndoservoError, match=r"model_config is a dict; expected SiameseConfig"):
+        train_estimator(db, {"input_size": SIZE}, TRAIN, tmp_path)  # type: ignore[arg-type]
+
+
 def test_segmentation_is_checked_and_numpy_numbers_save(
     trained: tuple[Database, FourNetworkEstimator, Path], tmp_path: Path
 ) -> None:

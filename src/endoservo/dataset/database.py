@@ -54,7 +54,7 @@ from safetensors.numpy import load as st_load
 from safetensors.numpy import save as st_save
 
 from endoservo import __version__
-from endoservo.errors import EndoservoError, check_finite, check_int, check_range
+from endoservo.errors import EndoservoError, check_finite, check_int, check_range, plain_numbers
 from endoservo.io import ensure_output_dir, read_format_record, staging_dir
 from endoservo.plant.config import EncoderConfig
 from endoservo.scene import BUILTIN_BACKGROUNDS, CadRenderer, EndoscopeRenderer, SceneConfig
@@ -162,6 +162,7 @@ class DatabaseConfig:
             raise EndoservoError(f"segmentation={self.segmentation!r} is not a SegmentationConfig")
         if not isinstance(self.scene, SceneConfig):
             raise EndoservoError(f"scene={self.scene!r} is not a SceneConfig")
+        plain_numbers(self)
 
     @property
     def theta1_grid(self) -> np.ndarray:

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from endoservo.errors import EndoservoError, check_fields, check_int, check_range
+from endoservo.errors import EndoservoError, check_fields, check_int, check_range, plain_numbers
 
 __all__ = [
     "Branch",
@@ -109,6 +109,7 @@ class SiameseConfig:
                 f"input_size={self.input_size} is too small for {len(filters)} pooling "
                 f"blocks of {self.pool_size}; valid: input_size >= {need}"
             )
+        plain_numbers(self)
 
     @property
     def final_spatial_size(self) -> int:

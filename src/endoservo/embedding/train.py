@@ -46,7 +46,14 @@ from endoservo.embedding.checkpoint import (
 )
 from endoservo.embedding.loss import contrastive_loss, l2_penalty
 from endoservo.embedding.model import SiameseConfig, SiameseNet, architecture_hash
-from endoservo.errors import EndoservoError, check_choice, check_int, check_positive, check_range
+from endoservo.errors import (
+    EndoservoError,
+    check_choice,
+    check_int,
+    check_positive,
+    check_range,
+    plain_numbers,
+)
 from endoservo.io import ensure_output_dir, read_json, write_json_atomic
 from endoservo.parallel import torch_threads
 
@@ -111,6 +118,7 @@ class TrainConfig:
         check_int("num_threads", self.num_threads, 0, 1024)
         if not isinstance(self.shuffle, bool):
             raise EndoservoError(f"shuffle={self.shuffle!r} is not a bool")
+        plain_numbers(self)
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
@@ -279,7 +287,12 @@ def _load_state(
         raise EndoservoError(
             f"{path} is not a version-{_STATE_FORMAT_VERSION} {_STATE_FORMAT} checkpoint"
         )
-    diffs = _differences(record.get("compat", {}), compat)
+    saved = record.get("compat", {})
+    if not isinstance(saved, dict) or not all(
+        isinstance(saved.get(section, {}), dict) for section in ("model", "train")
+    ):
+        raise EndoservoError(f"{path} is corrupted: compat={saved!r} is not a record of configs")
+    diffs = _differences(saved, compat)
     if diffs:
         raise EndoservoError(
             f"cannot resume from the checkpoint in {directory}: it was made with a different "

@@ -512,11 +512,6 @@ class FourNetworkEstimator:
         except (TypeError, ValueError) as exc:
             raise EndoservoError(f"provenance is not JSON-serialisable: {exc}") from None
         directory = ensure_output_dir(path_dir, "path_dir")
-        # NumPy scalars (SegmentationConfig takes np.float32(40)) as JSON numbers
-        segmentation = {
-            k: v.item() if isinstance(v, np.generic) else v
-            for k, v in asdict(self.segmentation).items()
-        }
         # The record is written last and vouches for every file: until then a directory
         # being overwritten holds no record, so an interrupted save is never loaded.
         (directory / _META).unlink(missing_ok=True)
@@ -536,7 +531,7 @@ class FourNetworkEstimator:
             "image_size": self.image_size,
             "index": self.index_backend,
             "subgrid": self.subgrid,
-            "segmentation": segmentation,
+            "segmentation": asdict(self.segmentation),
             "features_sha256": hashlib.sha256(data).hexdigest(),
             "nets_sha256": nets_sha256,
             "provenance": provenance,
@@ -744,6 +739,10 @@ def train_estimator(
         raise EndoservoError(f"db is a {type(db).__name__}; expected Database")
     model_config = SiameseConfig() if model_config is None else model_config
     train_config = TrainConfig() if train_config is None else train_config
+    for name, value, cls in (("model_config", model_config, SiameseConfig),
+                             ("train_config", train_config, TrainConfig)):  # fmt: skip
+        if not isinstance(value, cls):
+            raise EndoservoError(f"{name} is a {type(value).__name__}; expected {cls.__name__}")
     if db.image_size != model_config.input_size:
         raise EndoservoError(
             f"the database masks are {db.image_size} px but model_config.input_size is "

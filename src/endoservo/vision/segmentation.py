@@ -58,6 +58,7 @@ from endoservo.errors import (
     check_int,
     check_positive,
     check_range,
+    plain_numbers,
 )
 
 __all__ = [
@@ -196,6 +197,7 @@ class SegmentationConfig:
         ):
             if not isinstance(getattr(self, name), bool):
                 raise EndoservoError(f"{name}={getattr(self, name)!r} is not a bool")
+        plain_numbers(self)
 
     @classmethod
     def paper(cls, **overrides: object) -> SegmentationConfig:
