@@ -27,6 +27,28 @@ def test_atomic_write_creates_parents_and_leaves_no_temporary(tmp_path):
     assert [p.name for p in dest.parent.iterdir()] == ["x.txt"]
 
 
+def test_the_new_file_is_on_disk_before_it_replaces_the_old(tmp_path, monkeypatch):
+    """fsync of the whole temporary file, then the rename: a power loss after the rename
+    cannot leave an empty file where a good one was."""
+    import endoservo.io as io
+
+    events: list[tuple[str, int]] = []
+    real_fsync, real_replace = os.fsync, os.replace
+
+    def fsync(fd: int) -> None:
+        events.append(("fsync", os.fstat(fd).st_size))
+        real_fsync(fd)
+
+    def replace(src, dst) -> None:
+        events.append(("replace", 0))
+        real_replace(src, dst)
+
+    monkeypatch.setattr(io.os, "fsync", fsync)
+    monkeypatch.setattr(io.os, "replace", replace)
+    write_text_atomic(tmp_path / "a.txt", "hello")
+    assert events == [("fsync", 5), ("replace", 0)]
+
+
 def test_a_failed_write_keeps_the_old_file(tmp_path):
     dest = tmp_path / "x.bin"
     write_bytes_atomic(dest, b"old")

@@ -57,8 +57,9 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], None]) ->
         The final destination. Its parent directory is created if needed.
     write
         Called with a temporary path in the same directory; it must write the whole
-        file there. The temporary file is renamed onto ``path`` only if ``write``
-        returns normally.
+        file there. The temporary file is flushed to disk (fsync) and renamed onto
+        ``path`` only if ``write`` returns normally, so that after a crash or a power
+        loss ``path`` holds the old file or the whole new one, never an empty one.
 
     Returns
     -------
@@ -86,6 +87,8 @@ def atomic_write(path: str | os.PathLike[str], write: Callable[[Path], None]) ->
     try:
         write(tmp)
         os.chmod(tmp, 0o666 & ~_umask())  # mkstemp creates 0600; give the usual mode
+        with open(tmp, "rb+") as fh:  # the data on disk before the rename that exposes it
+            os.fsync(fh.fileno())
         os.replace(tmp, dest)
     except IsADirectoryError:  # made a directory since the check above
         tmp.unlink(missing_ok=True)
