@@ -190,12 +190,27 @@ def evaluate_segmentation_cmd(
     maybe_write_json(json_path, rows)
 
 
+def _figure_name(kind: str, background: str | Path | None = None) -> str:
+    """The name (no suffix) of a Fig. 7 figure: ``fig7_colon``, ``strip_larynx``,
+    ``fig7_training`` (no background)."""
+    from endoservo.experiments.pose_eval import figure_label
+
+    return f"{kind}_{'training' if background is None else figure_label(background)}"
+
+
+def pose_figure_paths(out: Path, backgrounds: list[str | Path]) -> list[Path]:
+    """Every PNG :func:`run_pose_evaluation` may write in ``out``."""
+    names = [_figure_name("fig7")] + [
+        _figure_name(k, bg) for bg in backgrounds for k in ("fig7", "strip")
+    ]
+    return [out / f"{name}.png" for name in names]
+
+
 def run_pose_evaluation(est, preset_name: str, backgrounds: list[str], out: Path | None):
     """Fig. 7 on every background; writes plots and the example strip when ``out`` is set."""
     from endoservo.experiments.pose_eval import (
         background_label,
         evaluate_training_images,
-        figure_label,
         pose_rows,
         strip_examples,
         trajectory_task,
@@ -236,11 +251,12 @@ def run_pose_evaluation(est, preset_name: str, backgrounds: list[str], out: Path
         # in the order of the backgrounds (a set's order changed with the hash seed)
         for bg in dict.fromkeys(e.background for e in evals if e.case != "training"):
             sel = [e for e in evals if e.background == bg]
-            name = f"fig7_{figure_label(bg)}"
+            name = _figure_name("fig7", bg)
             figures[name] = plot_fig7(sel, out / f"{name}.png", f"Fig. 7, {bg}").name
         if db is not None:
             tr = [e for e in evals if e.case == "training"]
-            figures["fig7_training"] = plot_fig7(tr, out / "fig7_training.png").name
+            name = _figure_name("fig7")
+            figures[name] = plot_fig7(tr, out / f"{name}.png").name
         poses = [(0.0, -40.0), (15.0, 20.0), (30.0, -10.0), (45.0, 35.0), (22.0, 0.0)]
         for bg in backgrounds:
             ex = strip_examples(est, bg, poses)
@@ -249,7 +265,7 @@ def run_pose_evaluation(est, preset_name: str, backgrounds: list[str], out: Path
                 f"est ({e.theta_hat_deg[0]:.0f}, {e.theta_hat_deg[1]:.0f})"
                 for e in ex
             ]
-            name = f"strip_{figure_label(bg)}"
+            name = _figure_name("strip", bg)
             figures[name] = plot_strip(
                 [e.frame for e in ex],
                 [e.mask for e in ex],
@@ -272,12 +288,10 @@ def evaluate_pose_cmd(
     json_path: JsonOpt = None,
 ) -> None:
     """RMSE of θ̂ on the training images, along a sine and along a teleoperation trajectory."""
-    from endoservo.experiments.pose_eval import check_backgrounds, figure_label
+    from endoservo.experiments.pose_eval import check_backgrounds
 
     bgs = check_backgrounds(background or list(BUILTIN_BACKGROUNDS))  # before the model
-    written = [out / "fig7_training.png"] + [
-        out / f"{kind}_{figure_label(bg)}.png" for bg in bgs for kind in ("fig7", "strip")
-    ]
+    written = pose_figure_paths(out, bgs)
     refuse_overwriting_inputs(
         background_inputs(bgs), [("--json", json_path), *(("--out", f) for f in written)]
     )

@@ -195,10 +195,15 @@ def _trial_task(
     )
 
 
+def runs_per_bend(compensator: str, trials: int) -> int:
+    """How often :func:`run_table2` runs ``compensator`` at each bend: ``trials`` times
+    for a vision compensator, once for a deterministic baseline (its rows are repeated)."""
+    return trials if compensator in VISION_COMPENSATORS else 1
+
+
 def trial_count(n_bends: int, compensators: Sequence[str], trials: int) -> int:
-    """How many closed-loop trials :func:`run_table2` runs: each vision compensator
-    ``trials`` times per bend, each deterministic baseline once (its rows are repeated)."""
-    return n_bends * sum(trials if c in VISION_COMPENSATORS else 1 for c in compensators)
+    """How many closed-loop trials :func:`run_table2` runs (:func:`runs_per_bend`)."""
+    return n_bends * sum(runs_per_bend(c, trials) for c in compensators)
 
 
 def run_table2(
@@ -237,7 +242,7 @@ def run_table2(
     for bend in bends:
         for comp in compensators:
             cfg = dataclasses.replace(base, compensator=comp, observe_vision=False)
-            runs = trials if comp in VISION_COMPENSATORS else 1
+            runs = runs_per_bend(comp, trials)
             cells += [(float(bend), comp, k, dataclasses.replace(cfg, seed=k)) for k in range(runs)]
     # Only the metrics of a trial are kept, and its time series when it is its cell's
     # first trial (the example the figures draw).
@@ -254,7 +259,7 @@ def run_table2(
         if k == 0:
             examples[(bend, comp)] = res
         if on_trial is not None:
-            runs = trials if comp in VISION_COMPENSATORS else 1
+            runs = runs_per_bend(comp, trials)
             on_trial(f"{comp} at {bend:g}°, trial {k + 1}/{runs}")
 
     with torch_threads(LOOP_TORCH_THREADS):  # for the trials that run in this process
