@@ -181,19 +181,6 @@ def test_model_feedforward_nan_tick_with_unsaturated_velocity():
     )
 
 
-def test_identify_discards_the_first_period():
-    from endoservo.experiments.trajectories import reference_sine
-    from endoservo.plant.profiles import load_profile
-    from endoservo.plant.tsm import TendonSheathPlant
-
-    pc = load_profile("paper").plant
-    traj = reference_sine(pc.n_joints, 3)
-    t, d = traj.sample(pc.dt_s)
-    run = TendonSheathPlant(pc, 0.0).simulate(d)
-    expected = fit_backlash(d, run.theta_deg, pc.dt_s, mask=t > traj.period_s)
-    assert ModelFeedForward.identify(pc).model == expected
-
-
 def test_fit_ignores_samples_where_the_output_moves_against_the_command():
     t, cmd = SineTrajectory(frequency_hz=0.5, periods=3).sample(0.001)
     out = TRUE.predict(cmd)

@@ -12,10 +12,11 @@ import numpy as np
 import pytest
 from closed_loop_doubles import BlankCamera, OracleEstimator
 
-from endoservo.control import ModelFeedForward, PIDConfig
+from endoservo.control import PIDConfig
 from endoservo.experiments.closed_loop import (
     ClosedLoopConfig,
     closed_loop_metrics,
+    identify_feedforward,
     run_closed_loop,
     sine_evaluation_mask,
 )
@@ -40,7 +41,7 @@ def plant_config():
 
 @pytest.fixture(scope="module")
 def feedforward(plant_config):
-    return ModelFeedForward.identify(plant_config)
+    return identify_feedforward(plant_config)
 
 
 @pytest.fixture(scope="module")

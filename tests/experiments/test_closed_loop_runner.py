@@ -284,3 +284,16 @@ def test_table2_refuses_bad_cells_before_running_any(plant, bends, comps, trials
 
     with pytest.raises(EndoservoError, match=match):
         run_table2(plant.config, bends, comps, trials, ClosedLoopConfig(), SineTrajectory())
+
+
+def test_identify_feedforward_fits_the_open_loop_run_without_its_first_period():
+    from endoservo.control import fit_backlash
+    from endoservo.experiments.closed_loop import identify_feedforward
+    from endoservo.experiments.trajectories import reference_sine
+
+    pc = load_profile("paper").plant
+    traj = reference_sine(pc.n_joints, 3)
+    t, d = traj.sample(pc.dt_s)
+    run = TendonSheathPlant(pc, 0.0).simulate(d)
+    expected = fit_backlash(d, run.theta_deg, pc.dt_s, mask=t > traj.period_s)
+    assert identify_feedforward(pc).model == expected

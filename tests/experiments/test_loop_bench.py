@@ -8,7 +8,8 @@ import time
 import pytest
 from closed_loop_doubles import BlankCamera, OracleEstimator
 
-from endoservo.control.bench import run_loop_benchmark
+from endoservo.errors import EndoservoError
+from endoservo.experiments.bench import run_loop_benchmark
 from endoservo.plant.profiles import load_profile
 from endoservo.plant.tsm import TendonSheathPlant
 
@@ -79,3 +80,15 @@ def test_the_warm_up_renders_and_estimates_outside_the_timed_loop():
     out = run_loop_benchmark(plant, camera, OracleEstimator(plant, 2.0), duration_s=0.5)
     assert camera.renderer.calls == [(0.0, 0.0, 0.0, 0.0, 0)]  # the warm-up's one frame
     assert camera.frames == list(range(16)) and out["frames"] == 16  # frames 0-15, no more
+
+
+def test_plant_benchmark_reports_consistent_figures():
+    from endoservo.experiments.bench import run_plant_benchmark
+
+    out = run_plant_benchmark(load_profile("paper").plant, repeats=2)
+    assert out["sim_seconds_per_wall_second"] == pytest.approx(1e3 / out["ms_per_sim_second"])
+    assert 0.0 < out["ms_per_sim_second"] <= out["ms_per_sim_second_p99"]
+    assert out["mean_solver_iterations"] >= 1.0
+    assert 0.0 <= out["fallback_fraction"] <= 1.0
+    with pytest.raises(EndoservoError, match="repeats"):
+        run_plant_benchmark(repeats=0)

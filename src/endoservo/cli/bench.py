@@ -41,7 +41,7 @@ def bench_plant(
     json_path: JsonOpt = None,
 ) -> None:
     """Wall time of one simulated second, both joints at 1 kHz (target: <= 50 ms)."""
-    from endoservo.plant.bench import run_plant_benchmark
+    from endoservo.experiments.bench import run_plant_benchmark
     from endoservo.plant.profiles import load_profile
 
     check_repeats(repeats)
@@ -84,8 +84,8 @@ def bench_loop(
     """Real-time factor of a vision-pid trial, rendering and estimation included (target >= 5)."""
     import torch
 
-    from endoservo.control.bench import DURATION_RANGE_S, run_loop_benchmark
     from endoservo.errors import check_range
+    from endoservo.experiments.bench import DURATION_RANGE_S, run_loop_benchmark
     from endoservo.experiments.sensors import SimulatedCamera
     from endoservo.parallel import LOOP_TORCH_THREADS, torch_threads
     from endoservo.plant.profiles import load_profile

@@ -5,8 +5,10 @@
     "without compensator".
 ``ModelFeedForward``
     The classical model-based approach the paper improves on: a hysteresis model is
-    identified open loop at one sheath configuration (0°) and inverted. The model is a
-    backlash (play operator) of half-width ε with a gain g and an offset c per joint::
+    identified open loop at one sheath configuration (0°) and inverted. The identification
+    run is an experiment's (:func:`endoservo.experiments.closed_loop.identify_feedforward`);
+    the model is a backlash (play operator) of half-width ε with a gain g and an offset c
+    per joint::
 
         θ = g·(θ_c − ε) + c   on an ascending branch,
         θ = g·(θ_c + ε) + c   on a descending branch,   θ held inside the dead zone.
@@ -36,9 +38,7 @@ from numpy.typing import NDArray
 
 from endoservo.control.compensator import JointLimits, check_theta_d, clamp_command, per_joint
 from endoservo.errors import EndoservoError, check_int, check_positive, check_range
-from endoservo.experiments.trajectories import SineTrajectory, reference_sine
-from endoservo.plant.config import PlantConfig, check_sheath_bend_deg
-from endoservo.plant.tsm import TendonSheathPlant
+from endoservo.plant.config import check_sheath_bend_deg
 
 FloatArray = NDArray[np.float64]
 
@@ -311,40 +311,6 @@ class ModelFeedForward(_OpenLoop):
         self._inv_vs_dt = 1.0 / (self.config.velocity_scale_deg_s * self._dt_s)
         self._prev = np.zeros(n)
         self._tmp = np.zeros(n)
-
-    @classmethod
-    def identify(
-        cls,
-        plant_config: PlantConfig,
-        config: FeedForwardConfig | None = None,
-        trajectory: SineTrajectory | None = None,
-    ) -> ModelFeedForward:
-        """Identify the model open loop on the physics plant and return its inverse.
-
-        Parameters
-        ----------
-        plant_config
-            The instrument; a fresh :class:`TendonSheathPlant` at
-            ``config.identification_bend_deg`` runs the identification sine open loop.
-        config
-            Identification settings.
-        trajectory
-            Identification trajectory; default the reference sine with
-            ``config.identification_periods`` periods.
-        """
-        cfg = config or FeedForwardConfig()
-        traj = trajectory or reference_sine(plant_config.n_joints, cfg.identification_periods)
-        t, theta_d = traj.sample(plant_config.dt_s)
-        plant = TendonSheathPlant(plant_config, cfg.identification_bend_deg)
-        run = plant.simulate(theta_d)
-        model = fit_backlash(
-            theta_d,
-            run.theta_deg,
-            plant_config.dt_s,
-            mask=t > traj.period_s,
-            moving_threshold_deg_s=cfg.moving_threshold_deg_s,
-        )
-        return cls(model, plant_config.dt_s, cfg)
 
     def reset(self) -> None:
         """Back to rest at θ_d = 0."""

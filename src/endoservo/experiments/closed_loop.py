@@ -50,6 +50,7 @@ from endoservo.control import (
     NoCompensation,
     PIDConfig,
     VisionPID,
+    fit_backlash,
     make_schedule,
 )
 from endoservo.errors import EndoservoError, check_choice, check_fields, check_int, check_range
@@ -67,9 +68,10 @@ from endoservo.experiments.sensors import (
     PoseEstimator,
     VisionSensor,
 )
-from endoservo.experiments.trajectories import SineTrajectory
+from endoservo.experiments.trajectories import SineTrajectory, reference_sine
 from endoservo.io import read_json
-from endoservo.plant.tsm import Plant, PlantReading
+from endoservo.plant.config import PlantConfig
+from endoservo.plant.tsm import Plant, PlantReading, TendonSheathPlant
 
 FloatArray = NDArray[np.float64]
 
@@ -307,6 +309,43 @@ def load_loop_config(path: str | Path) -> ClosedLoopConfig:
         raise EndoservoError(f"{path}: {exc}") from None
 
 
+def identify_feedforward(
+    plant_config: PlantConfig,
+    config: FeedForwardConfig | None = None,
+    trajectory: SineTrajectory | None = None,
+) -> ModelFeedForward:
+    """Identify model-ff's backlash open loop on the physics plant and return its inverse.
+
+    The classical approach: a fresh :class:`~endoservo.plant.tsm.TendonSheathPlant` at
+    ``config.identification_bend_deg`` (0° by default) runs the identification sine open
+    loop, and :func:`~endoservo.control.fit_backlash` fits its commands and true joint
+    angles, without the first period.
+
+    Parameters
+    ----------
+    plant_config
+        The instrument.
+    config
+        Identification settings; default :class:`~endoservo.control.FeedForwardConfig`.
+    trajectory
+        Identification trajectory; default the reference sine with
+        ``config.identification_periods`` periods.
+    """
+    cfg = config or FeedForwardConfig()
+    traj = trajectory or reference_sine(plant_config.n_joints, cfg.identification_periods)
+    t, theta_d = traj.sample(plant_config.dt_s)
+    plant = TendonSheathPlant(plant_config, cfg.identification_bend_deg)
+    run = plant.simulate(theta_d)
+    model = fit_backlash(
+        theta_d,
+        run.theta_deg,
+        plant_config.dt_s,
+        mask=t > traj.period_s,
+        moving_threshold_deg_s=cfg.moving_threshold_deg_s,
+    )
+    return ModelFeedForward(model, plant_config.dt_s, cfg)
+
+
 def build_compensator(
     config: ClosedLoopConfig, n_joints: int, *, plant_config: Any = None
 ) -> Compensator:
@@ -329,7 +368,7 @@ def build_compensator(
     if name == "model-ff":
         if plant_config is None:
             raise EndoservoError("compensator='model-ff' needs plant_config to identify its model")
-        return ModelFeedForward.identify(plant_config, config.feedforward)
+        return identify_feedforward(plant_config, config.feedforward)
     pid = config.feedback_pid()
     if pid is None:  # pragma: no cover - COMPENSATORS and feedback_pid() disagree
         raise EndoservoError(f"compensator={name!r} has no gains")

@@ -1,5 +1,9 @@
-"""Benchmark of the closed loop: real-time factor and per-tick overhead of the runner.
+"""Benchmarks of the plant and of the closed loop (figures, not tests).
 
+:func:`run_plant_benchmark` times the plant alone: wall time per simulated second, both
+joints at 1 kHz, on one core.
+
+:func:`run_loop_benchmark` gives the real-time factor and per-tick overhead of the runner.
 The trajectory is run closed loop with the given camera, estimator and compensator, with
 every plant call (``step`` or ``simulate``) timed inside the loop. The runner's overhead
 per tick (compensator, bookkeeping, scheduling) is what remains of the wall time after the
@@ -15,8 +19,12 @@ from typing import Any
 
 import numpy as np
 
-from endoservo.errors import check_range
-from endoservo.experiments.trajectories import SineTrajectory
+from endoservo.errors import check_int, check_range
+from endoservo.plant.config import PlantConfig
+from endoservo.plant.tsm import TendonSheathPlant
+
+from .closed_loop import ClosedLoopConfig, run_closed_loop
+from .trajectories import SineTrajectory, reference_sine
 
 #: Ticks of the untimed warm-up before a loop benchmark.
 WARMUP_TICKS = 100
@@ -102,9 +110,6 @@ def run_loop_benchmark(
     physical endoscope, whose frames arrive from its own hardware. It shows how much of
     the cost is the simulated camera rather than the estimator, plant and compensator.
     """
-    from endoservo.experiments.closed_loop import ClosedLoopConfig, run_closed_loop
-    from endoservo.experiments.trajectories import reference_sine
-
     dur = check_range("duration_s", duration_s, *DURATION_RANGE_S, " s")
     if config is None:
         name = "vision-pid" if camera is not None and estimator is not None else "none"
@@ -161,4 +166,50 @@ def run_loop_benchmark(
         "vision_ms_per_sim_s": 1e3 * vision_s / sim_s,
         "capture_ms_per_sim_s": 1e3 * capture_s / sim_s,
         "realtime_factor_without_capture": sim_s / max(result.wall_s - capture_s, 1e-9),
+    }
+
+
+def run_plant_benchmark(config: PlantConfig | None = None, repeats: int = 30) -> dict[str, float]:
+    """Time each simulated second of the reference sine (10 s from rest), repeated.
+
+    ``simulate`` (the whole-trajectory kernel, which the closed loop runs between
+    measurements) is timed second by second over continuous runs from rest, so the
+    samples include the reversals, where the friction solver most often needs its
+    fallback: median, p99 and the mean (``sustained_ms_per_sim_second``). The per-step API
+    (``step``, which the loop uses for one-tick segments, as at 1 kHz) is timed over the
+    first second. Everything runs in one process, after a warm-up that compiles the
+    kernels.
+    """
+    check_int("repeats", repeats, 1, 100_000)
+    cfg = config or PlantConfig()
+    _, cmd = SineTrajectory(periods=2).sample(cfg.dt_s)
+    steps = round(1.0 / cfg.dt_s)
+    seconds = len(cmd) // steps
+    plant = TendonSheathPlant(cfg, 180.0)
+    plant.simulate(cmd[:steps])  # warm-up / JIT
+    sim_ms = []
+    runs = max(1, repeats // seconds)
+    for _ in range(runs):
+        plant.reset()
+        for s in range(seconds):
+            t0 = time.perf_counter()
+            plant.simulate(cmd[s * steps : (s + 1) * steps])
+            sim_ms.append(1e3 * (time.perf_counter() - t0))
+    stats = plant.solver_stats  # of the last run from rest
+    step_ms = []
+    for _ in range(max(3, repeats // 10)):
+        plant.reset()
+        t0 = time.perf_counter()
+        for c in cmd[:steps]:
+            plant.step(c)
+        step_ms.append(1e3 * (time.perf_counter() - t0))
+    med = float(np.median(sim_ms))
+    return {
+        "sustained_ms_per_sim_second": float(np.mean(sim_ms)),
+        "ms_per_sim_second": med,
+        "sim_seconds_per_wall_second": 1e3 / med,
+        "ms_per_sim_second_p99": float(np.percentile(sim_ms, 99)),
+        "step_api_ms_per_sim_second": float(np.median(step_ms)),
+        "mean_solver_iterations": stats["mean_iterations"],
+        "fallback_fraction": stats["fallbacks"] / max(stats["steps"], 1.0),
     }
