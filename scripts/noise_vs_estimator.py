@@ -46,7 +46,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from endoservo.cli.run import LOOP
 from endoservo.control import PIDConfig
 from endoservo.experiments.closed_loop import (
     ClosedLoopConfig,
@@ -54,6 +53,7 @@ from endoservo.experiments.closed_loop import (
     run_closed_loop,
     sine_evaluation_mask,
 )
+from endoservo.experiments.presets import LOOP
 from endoservo.experiments.trajectories import SineTrajectory
 from endoservo.plant.profiles import load_profile
 from endoservo.plant.tsm import TendonSheathPlant

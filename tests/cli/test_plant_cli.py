@@ -322,11 +322,11 @@ def test_narrow_tables_fold_long_column_names_instead_of_cutting_them():
 def test_time_series_csv_keeps_every_tick_of_a_long_trial(tmp_path):
     """Angles are written to 5 significant digits, time to the microsecond: past 100 s,
     5 digits would write 100.001 and 100.004 s both as 100."""
-    from endoservo.cli.run import _write_csv
+    from endoservo.experiments.rundir import write_timeseries_csv
 
     t = 100.0 + 0.001 * np.arange(1, 6)
     path = tmp_path / "ts.csv"
-    _write_csv(path, {"t_s": t, "theta1_deg": np.full(5, 12.3456789)}, every=1)
+    write_timeseries_csv(path, {"t_s": t, "theta1_deg": np.full(5, 12.3456789)}, every=1)
     data = np.genfromtxt(path, delimiter=",", names=True)
     np.testing.assert_allclose(data["t_s"], t, rtol=0, atol=1e-9)
     np.testing.assert_array_equal(data["theta1_deg"], 12.346)
@@ -337,12 +337,11 @@ def test_the_first_period_is_found_exactly_even_in_a_short_recording(seconds, of
     """The evaluated window starts one period of the desired sine after the first sample.
     Over 1.2 periods the FFT's coarse bins put the period at 3.0 s instead of 2.5 s (and
     the window then held nothing, so every sample was used); the crossings give it."""
-    from endoservo.cli.plant import _evaluated_mask, desired_period_s
-    from endoservo.plant.recordings import Recording
+    from endoservo.plant.recordings import Recording, desired_period_s, evaluated_mask
 
     t = 0.025 * np.arange(1, int(seconds / 0.025) + 1)
     desired = offset_deg + 45.0 * np.sin(2 * np.pi * 0.4 * (t - t[0]) + 0.3)
     rec = Recording(name="r.csv", t_s=t, desired_deg=desired, measured_deg=desired)
     assert desired_period_s(rec) == pytest.approx(2.5, abs=1e-3)
-    np.testing.assert_array_equal(_evaluated_mask(rec), t - t[0] > desired_period_s(rec))
-    assert _evaluated_mask(rec).sum() < len(t)
+    np.testing.assert_array_equal(evaluated_mask(rec), t - t[0] > desired_period_s(rec))
+    assert evaluated_mask(rec).sum() < len(t)

@@ -9,8 +9,8 @@ import pytest
 from typer.testing import CliRunner
 
 from endoservo.cli import app
-from endoservo.cli.experiment import DISCARD_S
 from endoservo.errors import EndoservoError
+from endoservo.experiments.master import DISCARD_S
 from endoservo.experiments.trajectories import SineTrajectory
 from endoservo.parallel import LOOP_TORCH_THREADS
 from endoservo.scene import EndoscopeRenderer, SceneConfig
@@ -196,8 +196,8 @@ def test_missing_or_corrupt_model_dir(cache, tmp_path):
 
 
 def test_run_quick_writes_the_documented_results_and_reuses_them(cache, tmp_path):
-    from endoservo.cli.run import source_hash
     from endoservo.experiments.closed_loop import ClosedLoopConfig, load_loop_config
+    from endoservo.experiments.rundir import source_hash
 
     out = tmp_path / "run"
     invoke("run", "--preset", "quick", "--out", str(out))
@@ -351,7 +351,8 @@ def test_table2_trials_in_parallel_equal_the_serial_ones(cache):
 
 
 def test_pose_evaluation_in_parallel_equals_the_serial_one(cache, monkeypatch):
-    from endoservo.cli.pose import load_estimator, run_pose_evaluation
+    from endoservo.cli.pose import load_estimator
+    from endoservo.jobs import run_pose_evaluation
 
     est, _ = load_estimator(None, "quick")
     runs = {}
@@ -642,7 +643,7 @@ def test_other_commands_refuse_bad_input_before_any_work(tmp_path, args, match):
 def test_run_refuses_an_out_it_could_not_rename(tmp_path, monkeypatch):
     """A mount point, or a directory whose parent is read-only, cannot be swapped for the
     new run: refused before the work, not after it."""
-    import endoservo.cli.run as runmod
+    import endoservo.experiments.rundir as runmod
 
     monkeypatch.setenv("ENDOSERVO_CACHE", str(tmp_path / "cache"))
     out = tmp_path / "runs" / "mine"
@@ -661,7 +662,7 @@ def test_run_refuses_an_out_it_could_not_rename(tmp_path, monkeypatch):
 
 def test_bend_labels_in_file_names_keep_distinct_bends_apart():
     """experiment --sheath-deg 0.4 wrote timeseries_none_000.csv, over --sheath-deg 0's."""
-    from endoservo.cli._common import bend_label
+    from endoservo.experiments.rundir import bend_label
 
     assert [bend_label(b) for b in (0.0, 90.0, 360.0)] == ["000", "090", "360"]
     labels = {bend_label(b) for b in (0.0, 0.4, 359.6, 360.0, 90.25)}

@@ -105,6 +105,9 @@ def test_teleop_trajectory_runs_closed_loop_and_reports_progress(plant):
     assert [r["joint"] for r in rows] == [1, 2]
     assert rows[0]["estimation_rmse_deg"] is None
     assert set(res.columns()) >= {"t_s", "theta1_d_deg", "theta2_hat_deg", "f2_deg"}
+    motors = res.columns(motors=True)
+    assert set(motors) - set(res.columns()) == {f"motor{j}{s}_deg" for j in (1, 2) for s in "ab"}
+    np.testing.assert_array_equal(motors["motor2b_deg"], res.motor_deg[:, 1, 1])
 
 
 @pytest.mark.parametrize(

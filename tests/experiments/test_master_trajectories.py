@@ -155,3 +155,38 @@ def test_sine_sample_closed_form():
 def test_sine_refuses_a_range_beyond_90():
     with pytest.raises(EndoservoError, match="reaches 95"):
         SineTrajectory(amplitude_deg=(50.0,), offset_deg=(45.0,), phase_deg=(0.0,))
+
+
+def test_a_master_by_name_is_the_sine_the_teleoperator_or_the_csv(tmp_path):
+    from endoservo.experiments.master import TELEOP_DURATION_S, master_trajectory
+
+    assert master_trajectory("sine", 0.001) == SineTrajectory()
+    t, th = master_trajectory("teleop", 0.001, seed=3)
+    t_ref, th_ref = teleop_trajectory(TELEOP_DURATION_S, 0.001, 3)
+    np.testing.assert_array_equal(t, t_ref)
+    np.testing.assert_array_equal(th, th_ref)
+    path = tmp_path / "m.csv"
+    path.write_text("t_s,theta1_deg,theta2_deg\n0,0,0\n2,10,-10\n", encoding="utf-8")
+    t, th = master_trajectory(str(path), 0.001)
+    assert t[-1] == pytest.approx(2.0) and th[-1] == pytest.approx([10.0, -10.0])
+
+
+def test_a_master_by_name_names_the_parameter_in_its_errors(tmp_path):
+    from endoservo.experiments.master import check_master_spec, master_trajectory
+
+    with pytest.raises(EndoservoError, match=r"--trajectory='sin' is neither sine, teleop nor"):
+        master_trajectory("sin", 0.001, name="--trajectory")
+    with pytest.raises(EndoservoError, match=r"^trajectory='sin' is neither"):
+        check_master_spec("sin")
+    short = tmp_path / "short.csv"
+    short.write_text("t_s,theta1_deg,theta2_deg\n0,0,0\n0.5,1,1\n", encoding="utf-8")
+    with pytest.raises(EndoservoError, match=r"master='.*short.csv' spans 0.5 s; valid: .* 1 s"):
+        master_trajectory(str(short), 0.001, name="master")
+
+
+def test_the_metrics_lead_in_is_the_sines_first_period_or_five_seconds_at_most():
+    from endoservo.experiments.master import DISCARD_S, discard_s
+
+    assert discard_s("sine", 35.0) == SineTrajectory().period_s
+    assert discard_s("teleop", 35.0) == DISCARD_S == 5.0
+    assert discard_s("m.csv", 10.0) == pytest.approx(2.0)  # a fifth of a short master

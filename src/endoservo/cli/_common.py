@@ -79,14 +79,6 @@ def background_inputs(backgrounds: Sequence[str | Path]) -> list[tuple[str, Path
     return file_inputs("--background", backgrounds, BUILTIN_BACKGROUNDS)
 
 
-def bend_label(bend_deg: float) -> str:
-    """A bend in file names: whole degrees as ``090``, others with their decimals
-    (``090.5``), so that distinct bends never share a file."""
-    if float(bend_deg).is_integer():
-        return f"{bend_deg:03.0f}"
-    return f"{bend_deg:05.6g}"
-
-
 #: Joints of every closed loop the commands run (θ1, θ2).
 LOOP_JOINTS = 2
 

@@ -7,14 +7,13 @@ from typing import Annotated
 
 import typer
 
-from endoservo.errors import EndoservoError, check_choice, check_int
+from endoservo.errors import check_choice, check_int
 from endoservo.io import ensure_output_dir
 from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile
 
 from ._common import (
     LoopConfigOpt,
     background_inputs,
-    bend_label,
     check_json_path,
     console,
     file_inputs,
@@ -25,14 +24,6 @@ from ._common import (
     rows_table,
 )
 from .pose import SubgridOpt, load_estimator
-
-#: Seconds discarded at the start of a teleoperation or CSV trajectory (one reference period).
-DISCARD_S = 5.0
-#: Duration of the built-in teleoperation trajectory, s.
-TELEOP_DURATION_S = 35.0
-#: Shortest master CSV an experiment replays, s: 30 camera frames at the default 30 Hz.
-#: A shorter trial has too few frames and reversals for its metrics to mean anything.
-MIN_CSV_SPAN_S = 1.0
 
 
 def experiment(
@@ -75,28 +66,28 @@ def experiment(
         closed_loop_metrics,
         evaluation_mask,
     )
-    from endoservo.experiments.master import load_master_csv, teleop_trajectory
+    from endoservo.experiments.master import (
+        NAMED_MASTERS,
+        check_master_spec,
+        discard_s,
+        master_trajectory,
+    )
     from endoservo.experiments.pose_eval import check_backgrounds
+    from endoservo.experiments.rundir import bend_label, write_timeseries_csv
     from endoservo.experiments.table2 import run_trial
     from endoservo.experiments.trajectories import SineTrajectory
     from endoservo.parallel import LOOP_TORCH_THREADS, torch_threads
     from endoservo.plant.config import check_sheath_bend_deg
     from endoservo.plots.fig8 import plot_fig8
 
-    from .run import _write_csv
-
     check_choice("--compensator", compensator, COMPENSATORS)
-    if trajectory not in ("sine", "teleop") and not Path(trajectory).is_file():
-        raise EndoservoError(
-            f"--trajectory={trajectory!r} is neither sine, teleop nor an existing file; "
-            "valid: sine, teleop, or the path of a CSV t_s,theta1_deg,theta2_deg"
-        )
+    check_master_spec(trajectory, "--trajectory")
     check_sheath_bend_deg(sheath_deg, "--sheath-deg")
     check_int("--seed", seed, 0)
     csv = out / f"timeseries_{compensator}_{bend_label(sheath_deg)}.csv"
     loop_png = out / f"loop_{compensator}_{bend_label(sheath_deg)}.png"
     inputs = [
-        *file_inputs("--trajectory", [trajectory], ("sine", "teleop")),
+        *file_inputs("--trajectory", [trajectory], NAMED_MASTERS),
         *profile_inputs(profile),
         *file_inputs("--loop-config", [loop_config_path]),
         *background_inputs([background]),
@@ -105,19 +96,7 @@ def experiment(
     prof = load_profile(profile)
     base = loop_config(loop_config_path, prof.plant.n_joints, prof.plant.dt_s)
     check_backgrounds([background])  # a bad name or file fails now, not after the model
-    dt = prof.plant.dt_s
-    sine = SineTrajectory()
-    if trajectory == "sine":
-        traj = sine
-    elif trajectory == "teleop":
-        traj = teleop_trajectory(TELEOP_DURATION_S, dt, seed)
-    else:
-        traj = load_master_csv(Path(trajectory), dt)
-        if traj[0][-1] < MIN_CSV_SPAN_S - 1e-9:
-            raise EndoservoError(
-                f"--trajectory={trajectory!r} spans {traj[0][-1]:g} s; valid: a master CSV "
-                f"of at least {MIN_CSV_SPAN_S:g} s"
-            )
+    traj = master_trajectory(trajectory, prof.plant.dt_s, seed, name="--trajectory")
     ensure_output_dir(out)  # after every input check: a refused command leaves no directory
     estimator = None
     if compensator in VISION_COMPENSATORS:
@@ -128,8 +107,8 @@ def experiment(
             prof.plant, sheath_deg, cfg, traj, estimator=estimator, background=background,
             trial=seed,
         )  # fmt: skip
-    discard_s = sine.period_s if trajectory == "sine" else min(DISCARD_S, 0.2 * res.t_s[-1])
-    mask = evaluation_mask(res.t_s, discard_s)
+    lead_in_s = discard_s(trajectory, float(res.t_s[-1]))
+    mask = evaluation_mask(res.t_s, lead_in_s)
     rows = closed_loop_metrics(res, mask)
     console.print(
         rows_table(
@@ -145,18 +124,14 @@ def experiment(
             ],
         )
     )
-    cols = res.columns()
-    for j in range(res.motor_deg.shape[1]):
-        cols[f"motor{j + 1}a_deg"] = res.motor_deg[:, j, 0]
-        cols[f"motor{j + 1}b_deg"] = res.motor_deg[:, j, 1]
-    _write_csv(csv, cols, every=1)
+    write_timeseries_csv(csv, res.columns(motors=True), every=1)
     fig = plot_fig8(  # the loop the metrics evaluated: the same lead-in left out
         {(float(sheath_deg), compensator): res},
         [sheath_deg],
-        sine,
+        SineTrajectory(),
         loop_png,
         [compensator],
-        discard_s=discard_s,
+        discard_s=lead_in_s,
     )
     console.print(f"wrote {csv} and {fig}")
     maybe_write_json(

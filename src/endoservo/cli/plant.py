@@ -9,8 +9,8 @@ import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from endoservo.errors import EndoservoError, check_int
-from endoservo.experiments.metrics import hysteresis_size_deg
-from endoservo.experiments.plant_sweep import run_open_loop, sweep
+from endoservo.experiments.plant_sweep import recording_row, run_open_loop, sweep
+from endoservo.experiments.rundir import bend_label
 from endoservo.io import ensure_output_dir
 from endoservo.plant.config import check_sheath_bend_deg
 from endoservo.plant.fit import (
@@ -31,7 +31,6 @@ from endoservo.plant.profiles import (
 from endoservo.plant.recordings import Recording, load_recording
 
 from ._common import (
-    bend_label,
     check_json_path,
     check_output_file,
     console,
@@ -60,58 +59,6 @@ JsonOpt = Annotated[
 BendsOpt = Annotated[
     list[float] | None, typer.Option("--bend-deg", help="Sheath bend(s), deg; repeat the option.")
 ]
-
-
-def desired_period_s(rec: Recording) -> float:
-    """The period of a recording's desired signal (s); 0 when it has none.
-
-    From the crossings of the signal's mid-range, interpolated between samples: the
-    median interval between upward crossings, or with only one of those, twice the
-    median interval between any two (a sine's half period). Exact for a sine even over
-    little more than one period, where the FFT's peak lies between coarse bins (on the
-    bench recordings, 2 periods of 2π s, it read 6.38-6.45 s). With fewer than two
-    crossings, the FFT's peak.
-    """
-    import numpy as np
-
-    t, desired = rec.t_s, rec.desired_deg
-    d = desired - 0.5 * (desired.max() + desired.min())
-    up = (d[:-1] < 0.0) & (d[1:] >= 0.0)
-    down = (d[:-1] >= 0.0) & (d[1:] < 0.0)
-    crossings = {}
-    for name, where in (("up", up), ("any", up | down)):
-        i = np.flatnonzero(where)
-        crossings[name] = t[i] + (t[i + 1] - t[i]) * (-d[i] / (d[i + 1] - d[i]))
-    if crossings["up"].size >= 2:
-        return float(np.median(np.diff(crossings["up"])))
-    if crossings["any"].size >= 2:
-        return 2.0 * float(np.median(np.diff(crossings["any"])))
-    spectrum = np.abs(np.fft.rfft(desired - desired.mean()))
-    freqs = np.fft.rfftfreq(len(d), d=float(np.median(np.diff(t))))
-    f = freqs[1:][np.argmax(spectrum[1:])] if len(freqs) > 1 else 0.0
-    return 1.0 / f if f > 0 else 0.0
-
-
-def _evaluated_mask(rec: Recording):
-    """Recording samples after the first period of its desired signal (as for the sweep);
-    every sample when no two would remain."""
-    import numpy as np
-
-    mask = rec.t_s - rec.t_s[0] > desired_period_s(rec)
-    return mask if mask.sum() >= 2 else np.ones_like(mask)
-
-
-def _fit_row(rec: Recording, bend: float, simulated, rmse: float, model: str) -> dict:
-    m = _evaluated_mask(rec)
-    return {
-        "recording": rec.name,
-        "bend_deg": float(bend),
-        "joint": 1,
-        "model": model,
-        "hysteresis_size_deg": hysteresis_size_deg(rec.desired_deg, simulated, m),
-        "measured_hysteresis_size_deg": hysteresis_size_deg(rec.desired_deg, rec.measured_deg, m),
-        "rmse_deg": rmse,
-    }
 
 
 def _check_bends(bends: list[float]) -> list[float]:
@@ -156,7 +103,7 @@ def _load_all(
 
 def loop_plot_name(bend_deg: float) -> str:
     """File name of the loop plot of one bend: ``loop_bend_090.png``, ``loop_bend_090.5.png``
-    (:func:`~endoservo.cli._common.bend_label`), so distinct bends never share."""
+    (:func:`~endoservo.experiments.rundir.bend_label`), so distinct bends never share."""
     return f"loop_bend_{bend_label(bend_deg)}.png"
 
 
@@ -206,13 +153,13 @@ def fit_cmd(
             max_evaluations=max_evaluations,
             progress=lambda n, best: bar.update(task, completed=n, best=best),
         )  # fmt: skip
-    rows = [_fit_row(r, f.bend_deg, f.simulated_deg, f.rmse_deg, "physics")
+    rows = [recording_row(r, f.bend_deg, f.simulated_deg, f.rmse_deg, "physics")
             for r, f in zip(recs, result.fits, strict=True)]  # fmt: skip
     bw_params = {}
     if bouc_wen:
         for rec, bend in zip(recs, bends, strict=True):
             bw = fit_bouc_wen(rec, bend)
-            rows.append(_fit_row(rec, bend, bw.fit.simulated_deg, bw.fit.rmse_deg, "bouc-wen"))
+            rows.append(recording_row(rec, bend, bw.fit.simulated_deg, bw.fit.rmse_deg, "bouc-wen"))
             bw_params[rec.name] = {"bend_deg": bend, **vars(bw.params)}
     fitted = Profile(
         name=out.stem,
@@ -249,7 +196,7 @@ def predict_cmd(
     recs, bends = _load_all(recordings, bend_deg)
     prof = load_profile(profile)
     fits = evaluate_physics(prof.plant, recs, bends)
-    rows = [_fit_row(r, f.bend_deg, f.simulated_deg, f.rmse_deg, "physics")
+    rows = [recording_row(r, f.bend_deg, f.simulated_deg, f.rmse_deg, "physics")
             for r, f in zip(recs, fits, strict=True)]  # fmt: skip
     console.print(rows_table(f"prediction, profile {prof.name!r}", rows, FIT_COLUMNS))
     maybe_write_json(json_path, rows)

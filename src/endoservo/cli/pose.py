@@ -5,11 +5,10 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import numpy as np
 import typer
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from endoservo.errors import EndoservoError
 from endoservo.io import ensure_output_dir, read_bytes
@@ -69,17 +68,6 @@ def load_estimator(model: Path | None, preset: str, subgrid: bool = True):
         console.print(f"model: {directory}" + (" (trained now)" if built else " (cached)"))
     est.subgrid = subgrid
     return est, directory
-
-
-def _frame_progress() -> Progress:
-    return Progress(
-        TextColumn("[bold]{task.description}"),
-        BarColumn(),
-        TextColumn("{task.completed}/{task.total}"),
-        TimeElapsedColumn(),
-        console=console,
-        transient=True,
-    )
 
 
 @dataset_app.command("build")
@@ -190,92 +178,6 @@ def evaluate_segmentation_cmd(
     maybe_write_json(json_path, rows)
 
 
-def _figure_name(kind: str, background: str | Path | None = None) -> str:
-    """The name (no suffix) of a Fig. 7 figure: ``fig7_colon``, ``strip_larynx``,
-    ``fig7_training`` (no background)."""
-    from endoservo.experiments.pose_eval import figure_label
-
-    return f"{kind}_{'training' if background is None else figure_label(background)}"
-
-
-def pose_figure_paths(out: Path, backgrounds: list[str | Path]) -> list[Path]:
-    """Every PNG :func:`run_pose_evaluation` may write in ``out``."""
-    names = [_figure_name("fig7")] + [
-        _figure_name(k, bg) for bg in backgrounds for k in ("fig7", "strip")
-    ]
-    return [out / f"{name}.png" for name in names]
-
-
-def run_pose_evaluation(est, preset_name: str, backgrounds: list[str], out: Path | None):
-    """Fig. 7 on every background; writes plots and the example strip when ``out`` is set."""
-    from endoservo.experiments.pose_eval import (
-        background_label,
-        evaluate_training_images,
-        pose_rows,
-        strip_examples,
-        trajectory_task,
-    )
-    from endoservo.experiments.presets import ensure_database, get_preset
-    from endoservo.parallel import run_tasks, worker_count
-    from endoservo.plots.pose import plot_fig7, plot_strip
-
-    p = get_preset(preset_name)
-    evals = []
-    db = ensure_database(p) if est.image_size == p.database.image_size else None
-    if db is not None:
-        evals.append(evaluate_training_images(est, db, p.eval_training_fraction))
-    cases = [(case, bg) for bg in backgrounds for case in ("sine", "teleop")]
-    found: list[Any] = [None] * len(cases)
-    with _frame_progress() as bar:
-        tasks = [bar.add_task(f"{c} on {background_label(bg)}", total=None) for c, bg in cases]
-
-        def on_frames(event: tuple[int, int, int]) -> None:
-            i, done, total = event
-            bar.update(tasks[i], completed=done, total=total)
-
-        # Each case renders and estimates its own frames: in parallel (one torch thread
-        # each, which gives the same estimates) when the cores allow.
-        run_tasks(
-            trajectory_task,
-            [(i, c, bg, p.eval_duration_s) for i, (c, bg) in enumerate(cases)],
-            context=est,
-            jobs=worker_count(1, len(cases)),
-            worker_threads=1,
-            on_event=on_frames,
-            on_done=found.__setitem__,
-        )
-    evals += found
-    rows = pose_rows(evals)
-    figures: dict[str, str] = {}
-    if out is not None:
-        # in the order of the backgrounds (a set's order changed with the hash seed)
-        for bg in dict.fromkeys(e.background for e in evals if e.case != "training"):
-            sel = [e for e in evals if e.background == bg]
-            name = _figure_name("fig7", bg)
-            figures[name] = plot_fig7(sel, out / f"{name}.png", f"Fig. 7, {bg}").name
-        if db is not None:
-            tr = [e for e in evals if e.case == "training"]
-            name = _figure_name("fig7")
-            figures[name] = plot_fig7(tr, out / f"{name}.png").name
-        poses = [(0.0, -40.0), (15.0, 20.0), (30.0, -10.0), (45.0, 35.0), (22.0, 0.0)]
-        for bg in backgrounds:
-            ex = strip_examples(est, bg, poses)
-            caps = [
-                f"true ({e.theta_true_deg[0]:.0f}, {e.theta_true_deg[1]:.0f})\n"
-                f"est ({e.theta_hat_deg[0]:.0f}, {e.theta_hat_deg[1]:.0f})"
-                for e in ex
-            ]
-            name = _figure_name("strip", bg)
-            figures[name] = plot_strip(
-                [e.frame for e in ex],
-                [e.mask for e in ex],
-                [e.render for e in ex],
-                caps,
-                out / f"{name}.png",
-            ).name
-    return rows, evals, figures
-
-
 @evaluate_app.command("pose")
 def evaluate_pose_cmd(
     model: ModelOpt = None,
@@ -289,6 +191,7 @@ def evaluate_pose_cmd(
 ) -> None:
     """RMSE of θ̂ on the training images, along a sine and along a teleoperation trajectory."""
     from endoservo.experiments.pose_eval import check_backgrounds
+    from endoservo.jobs import pose_figure_paths, run_pose_evaluation
 
     bgs = check_backgrounds(background or list(BUILTIN_BACKGROUNDS))  # before the model
     written = pose_figure_paths(out, bgs)
@@ -297,7 +200,7 @@ def evaluate_pose_cmd(
     )
     ensure_output_dir(out)  # after the input checks: a refused command leaves no directory
     est, _ = load_estimator(model, preset, subgrid)
-    rows, _, figures = run_pose_evaluation(est, preset, bgs, out)
+    rows, _, figures = run_pose_evaluation(est, preset, bgs, out, console=console)
     console.print(
         rows_table(
             "pose RMSE (Fig. 7)",

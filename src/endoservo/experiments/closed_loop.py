@@ -448,8 +448,9 @@ class ClosedLoopResult:
         """Simulated time per wall time (> 1: faster than real time)."""
         return float(len(self.t_s) * self.schedule.dt_s / max(self.wall_s, 1e-12))
 
-    def columns(self) -> dict[str, FloatArray]:
-        """The time series as named 1-D columns (for a CSV), one per joint and quantity."""
+    def columns(self, motors: bool = False) -> dict[str, FloatArray]:
+        """The time series as named 1-D columns (for a CSV), one per joint and quantity;
+        with ``motors``, also both motors' positions of each joint (``motor1a_deg``, ...)."""
         out: dict[str, FloatArray] = {"t_s": self.t_s}
         for j in range(self.theta_d_deg.shape[1]):
             n = j + 1
@@ -458,6 +459,10 @@ class ClosedLoopResult:
             out[f"theta{n}_deg"] = self.theta_deg[:, j]
             out[f"theta{n}_hat_deg"] = self.theta_hat_deg[:, j]
             out[f"f{n}_deg"] = self.correction_deg[:, j]
+        if motors:
+            for j in range(self.motor_deg.shape[1]):
+                out[f"motor{j + 1}a_deg"] = self.motor_deg[:, j, 0]
+                out[f"motor{j + 1}b_deg"] = self.motor_deg[:, j, 1]
         return out
 
 

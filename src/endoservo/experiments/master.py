@@ -12,6 +12,10 @@
 
 Both return ``(t_s (T,), theta_d_deg (T, 2))`` with ``t_s = dt_s·(1..T)``, the layout
 :func:`~endoservo.experiments.closed_loop.run_closed_loop` takes.
+
+``master_trajectory``, ``discard_s``
+    A trial's master by name (``sine``, ``teleop`` or a CSV path, as ``endoservo
+    experiment --trajectory`` takes it), and the lead-in its metrics leave out.
 """
 
 from __future__ import annotations
@@ -24,7 +28,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from endoservo.errors import EndoservoError, check_int, check_positive, check_range
-from endoservo.experiments.trajectories import THETA1_RANGE_DEG, THETA2_RANGE_DEG
+from endoservo.experiments.trajectories import (
+    THETA1_RANGE_DEG,
+    THETA2_RANGE_DEG,
+    SineTrajectory,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -32,6 +40,15 @@ FloatArray = NDArray[np.float64]
 DEFAULT_RANGES_DEG: tuple[tuple[float, float], ...] = (THETA1_RANGE_DEG, THETA2_RANGE_DEG)
 #: The header a master CSV must have.
 MASTER_CSV_COLUMNS = ("t_s", "theta1_deg", "theta2_deg")
+#: Masters by name; anything else names a CSV file.
+NAMED_MASTERS = ("sine", "teleop")
+#: Seconds discarded at the start of a teleoperation or CSV trajectory (one reference period).
+DISCARD_S = 5.0
+#: Duration of the built-in teleoperation trajectory, s.
+TELEOP_DURATION_S = 35.0
+#: Shortest master CSV an experiment replays, s: 30 camera frames at the default 30 Hz.
+#: A shorter trial has too few frames and reversals for its metrics to mean anything.
+MIN_CSV_SPAN_S = 1.0
 
 
 def _check_ranges(ranges: Sequence[Sequence[float]]) -> list[tuple[float, float]]:
@@ -218,3 +235,63 @@ def load_master_csv(
     t_out = dt * np.arange(1, steps + 1)
     theta = np.column_stack([np.interp(t[0] + t_out, t, values[:, j]) for j in (1, 2)])
     return t_out, theta
+
+
+def check_master_spec(spec: str, name: str = "trajectory") -> str:
+    """Raise unless ``spec`` is a named master (:data:`NAMED_MASTERS`) or an existing file;
+    ``name`` names the parameter in the message."""
+    if spec not in NAMED_MASTERS and not Path(spec).is_file():
+        raise EndoservoError(
+            f"{name}={spec!r} is neither sine, teleop nor an existing file; "
+            "valid: sine, teleop, or the path of a CSV t_s,theta1_deg,theta2_deg"
+        )
+    return spec
+
+
+def master_trajectory(
+    spec: str, dt_s: float, seed: int = 0, *, name: str = "trajectory"
+) -> SineTrajectory | tuple[FloatArray, FloatArray]:
+    """A trial's master trajectory by name.
+
+    Parameters
+    ----------
+    spec
+        ``sine``: the reference sine (7 periods); ``teleop``: :func:`teleop_trajectory`
+        over :data:`TELEOP_DURATION_S`; anything else: the path of a master CSV
+        (:func:`load_master_csv`) of at least :data:`MIN_CSV_SPAN_S`.
+    dt_s
+        Control period (s).
+    seed
+        Seeds the teleoperation trajectory.
+    name
+        The parameter's name in error messages (``--trajectory`` on the command line).
+
+    Raises
+    ------
+    EndoservoError
+        If ``spec`` is neither a named master nor an existing file, or the CSV is invalid
+        or too short.
+    """
+    check_master_spec(spec, name)
+    if spec == "sine":
+        return SineTrajectory()
+    if spec == "teleop":
+        return teleop_trajectory(TELEOP_DURATION_S, dt_s, seed)
+    t_s, theta_d = load_master_csv(Path(spec), dt_s)
+    if t_s[-1] < MIN_CSV_SPAN_S - 1e-9:
+        raise EndoservoError(
+            f"{name}={spec!r} spans {t_s[-1]:g} s; valid: a master CSV "
+            f"of at least {MIN_CSV_SPAN_S:g} s"
+        )
+    return t_s, theta_d
+
+
+def discard_s(spec: str, duration_s: float) -> float:
+    """Seconds at the start of a trial that its metrics leave out (s).
+
+    The reference sine's first period (its blend-in from rest) for ``sine``; otherwise
+    :data:`DISCARD_S`, but at most a fifth of a shorter trial of ``duration_s``.
+    """
+    if spec == "sine":
+        return SineTrajectory().period_s
+    return min(DISCARD_S, 0.2 * duration_s)

@@ -2,12 +2,15 @@
 
 Only the kinematic feed-forward acts (the paper's "without compensator"): the reference
 sine goes through Eq. 1-6 to the motors, and the true joint angle is compared with it.
+:func:`recording_row` compares a model's simulation of a bench recording with the
+recording the same way.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,6 +23,7 @@ from endoservo.experiments.metrics import (
 )
 from endoservo.experiments.trajectories import SineTrajectory, reference_sine
 from endoservo.plant.config import PlantConfig
+from endoservo.plant.recordings import Recording, evaluated_mask
 from endoservo.plant.tsm import TendonSheathPlant
 
 FloatArray = NDArray[np.float64]
@@ -75,3 +79,21 @@ def sweep(
     for b in bends_deg:
         rows.extend(metrics_rows(run_open_loop(config, b, trajectory)))
     return rows
+
+
+def recording_row(
+    rec: Recording, bend_deg: float, simulated_deg: FloatArray, fit_rmse_deg: float, model: str
+) -> dict[str, Any]:
+    """One row of ``plant fit`` / ``plant predict``: a model's simulation of a recording
+    against the recording, both over its evaluated samples (after the first period of its
+    desired signal, :func:`~endoservo.plant.recordings.evaluated_mask`)."""
+    m = evaluated_mask(rec)
+    return {
+        "recording": rec.name,
+        "bend_deg": float(bend_deg),
+        "joint": 1,
+        "model": model,
+        "hysteresis_size_deg": hysteresis_size_deg(rec.desired_deg, simulated_deg, m),
+        "measured_hysteresis_size_deg": hysteresis_size_deg(rec.desired_deg, rec.measured_deg, m),
+        "rmse_deg": fit_rmse_deg,
+    }

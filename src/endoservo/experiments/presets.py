@@ -9,7 +9,8 @@ rate (1e-5 does not converge in a few epochs). Its database also reaches 6–7°
 Table I's ranges (θ1 ∈ [−12°, 56°], θ2 ∈ [−56°, 56°]): under compensation the joint
 overshoots the desired range at the reversals, and an estimator whose database stops at
 the range's edge reports the edge there, so the compensator cannot see the overshoot.
-``quick`` is for tests and CI.
+``quick`` is for tests and CI. Each preset also fixes the closed loop of its Table II
+(:data:`LOOP`).
 
 Models are cached under ``$ENDOSERVO_CACHE`` (default ``./.cache/endoservo``) in a
 directory named by a hash of everything that determines them, so an identical second run
@@ -40,6 +41,19 @@ from endoservo.experiments.pose_eval import (
 from endoservo.io import ensure_output_dir, replace_dir, staging_dir
 
 PRESET_NAMES = ("quick", "default", "paper")
+
+#: Table II per preset: sheath bends (deg), trials per vision cell, reference-sine periods,
+#: and the background the endoscope films.
+LOOP: dict[str, dict[str, Any]] = {
+    "quick": {"bends": (0.0, 180.0), "trials": 1, "periods": 2, "background": "colon"},
+    "default": {
+        "bends": (0.0, 90.0, 180.0, 270.0),
+        "trials": 2,
+        "periods": 7,
+        "background": "colon",
+    },
+    "paper": {"bends": (0.0, 90.0, 180.0, 270.0), "trials": 7, "periods": 7, "background": "colon"},
+}
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -10,7 +10,9 @@ Two CSV layouts are accepted, both with one header line:
 The file is UTF-8, with or without a byte-order mark, and with either line ending.
 
 A recording is one joint (1-DOF): the desired angle went through ideal kinematics with no
-compensation, and the measured angle is the joint encoder's.
+compensation, and the measured angle is the joint encoder's. :func:`desired_period_s` and
+:func:`evaluated_mask` give the period of its desired signal and the samples after the
+first period, which the fits and their metrics use.
 """
 
 from __future__ import annotations
@@ -185,3 +187,38 @@ def resample_command(recording: Recording, dt_s: float) -> tuple[FloatArray, Flo
 def sample_at(t_plant_s: FloatArray, values: FloatArray, t_s: FloatArray) -> FloatArray:
     """Values of a plant-rate signal at the recording's sample times (linear interpolation)."""
     return np.interp(t_s, t_plant_s, values)
+
+
+def desired_period_s(rec: Recording) -> float:
+    """The period of a recording's desired signal (s); 0 when it has none.
+
+    From the crossings of the signal's mid-range, interpolated between samples: the
+    median interval between upward crossings, or with only one of those, twice the
+    median interval between any two (a sine's half period). Exact for a sine even over
+    little more than one period, where the FFT's peak lies between coarse bins (on the
+    bench recordings, 2 periods of 2π s, it read 6.38-6.45 s). With fewer than two
+    crossings, the FFT's peak.
+    """
+    t, desired = rec.t_s, rec.desired_deg
+    d = desired - 0.5 * (desired.max() + desired.min())
+    up = (d[:-1] < 0.0) & (d[1:] >= 0.0)
+    down = (d[:-1] >= 0.0) & (d[1:] < 0.0)
+    crossings = {}
+    for name, where in (("up", up), ("any", up | down)):
+        i = np.flatnonzero(where)
+        crossings[name] = t[i] + (t[i + 1] - t[i]) * (-d[i] / (d[i + 1] - d[i]))
+    if crossings["up"].size >= 2:
+        return float(np.median(np.diff(crossings["up"])))
+    if crossings["any"].size >= 2:
+        return 2.0 * float(np.median(np.diff(crossings["any"])))
+    spectrum = np.abs(np.fft.rfft(desired - desired.mean()))
+    freqs = np.fft.rfftfreq(len(d), d=float(np.median(np.diff(t))))
+    f = freqs[1:][np.argmax(spectrum[1:])] if len(freqs) > 1 else 0.0
+    return 1.0 / f if f > 0 else 0.0
+
+
+def evaluated_mask(rec: Recording) -> NDArray[np.bool_]:
+    """Recording samples after the first period of its desired signal (as for the sweep);
+    every sample when no two would remain."""
+    mask = rec.t_s - rec.t_s[0] > desired_period_s(rec)
+    return mask if mask.sum() >= 2 else np.ones_like(mask)
