@@ -160,7 +160,7 @@ _ESTIMATOR = None
 
 def _load_estimator() -> None:
     global _ESTIMATOR
-    from endoservo.cli.pose import load_estimator
+    from endoservo.jobs import load_estimator
 
     _ESTIMATOR, _ = load_estimator(None, "default")
 

@@ -39,8 +39,7 @@ TARGET_DEG = 10.0
 
 
 def main() -> None:
-    from endoservo.cli._common import loop_config
-    from endoservo.experiments.closed_loop import VISION_COMPENSATORS
+    from endoservo.experiments.closed_loop import VISION_COMPENSATORS, checked_loop_config
     from endoservo.experiments.presets import ensure_model, get_preset
     from endoservo.experiments.table2 import run_table2
     from endoservo.experiments.trajectories import SineTrajectory
@@ -59,7 +58,7 @@ def main() -> None:
 
     est, model_path, _ = ensure_model(get_preset("default"), jobs=None)
     prof = load_profile("paper")
-    base = loop_config(None, prof.plant.n_joints, prof.plant.dt_s)
+    base = checked_loop_config(None, prof.plant.n_joints, prof.plant.dt_s)
     jobs = worker_count(1, len(bends) * args.trials)
     print(f"model {model_path}; {args.trials} trials x {len(bends)} bends, {jobs} at a time")
     table = run_table2(

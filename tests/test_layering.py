@@ -7,6 +7,8 @@ functions alike), so a lazy import inside a function cannot hide a dependency.
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -41,8 +43,13 @@ FORBIDDEN: dict[str, tuple[str, ...]] = {
                 "endoservo.report", "endoservo.plant.tsm", "endoservo.plant.physics"),
     # results before plots: compute modules never draw
     "experiments": ("matplotlib", "endoservo.plots", "endoservo.report"),
+    "dataset": ("endoservo.embedding", "endoservo.estimation", "endoservo.control",
+                "endoservo.experiments", "endoservo.plots"),
     "plots": ("endoservo.report",),
 }  # fmt: skip
+#: Every stage: the command line, and the jobs that compose the stages with plots, sit on top.
+for _stage in FORBIDDEN:
+    FORBIDDEN[_stage] += ("endoservo.cli", "endoservo.jobs")
 
 
 def _module_name(path: Path) -> str:
@@ -107,6 +114,14 @@ def test_only_the_command_line_imports_the_command_line():
     assert users == []
 
 
+def test_starting_the_command_line_loads_no_torch():
+    """``endoservo --help``, ``render`` and the ``plant`` commands never need torch (3 s to
+    import here): the commands that do import it when they run."""
+    code = "import sys, endoservo.cli; print('torch' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
 def test_the_import_reader_sees_lazy_relative_and_from_imports(tmp_path, monkeypatch):
     """The reader itself can fail: each kind of import in a fake stage module is found."""
     stage = tmp_path / "endoservo" / "control"
@@ -120,7 +135,7 @@ def test_the_import_reader_sees_lazy_relative_and_from_imports(tmp_path, monkeyp
         "    from endoservo.plant import tsm\n",
         encoding="utf-8",
     )
-    monkeypatch.setattr(__import__(__name__), "PACKAGE", tmp_path / "endoservo")
+    monkeypatch.setattr(sys.modules[__name__], "PACKAGE", tmp_path / "endoservo")
     names = imports_of(module)
     assert {"numpy", "endoservo.experiments.closed_loop", "endoservo.plots",
             "endoservo.plant.tsm"} <= names  # fmt: skip

@@ -4,6 +4,10 @@
 :mod:`endoservo.report` draw from its results. A job runs both, with Rich progress on the
 console it is given, for the command line and for scripts alike:
 
+:func:`load_estimator`
+    A saved estimator, or a preset's (trained first if it is not cached).
+:func:`run_experiment`
+    One closed-loop trial (``endoservo experiment``), with its time series and loop plot.
 :func:`run_pose_evaluation`
     Fig. 7 on every background (``endoservo evaluate pose``), with its figures and the
     example strips.
@@ -14,6 +18,7 @@ console it is given, for the command line and for scripts alike:
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import shutil
@@ -26,14 +31,114 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from endoservo import __version__
+from endoservo.experiments.trajectories import SineTrajectory
 from endoservo.io import ensure_output_dir, replace_dir, staging_dir, write_json_atomic
 
 if TYPE_CHECKING:
-    from endoservo.experiments.closed_loop import ClosedLoopConfig
+    from endoservo.estimation import FourNetworkEstimator
+    from endoservo.experiments.closed_loop import ClosedLoopConfig, ClosedLoopResult
     from endoservo.plant.profiles import Profile
 
 #: The example strip's poses (θ1, θ2), deg: both ends of θ2, and θ1 across its range.
 STRIP_POSES_DEG = ((0.0, -40.0), (15.0, 20.0), (30.0, -10.0), (45.0, 35.0), (22.0, 0.0))
+
+
+def load_estimator(
+    model: Path | None, preset: str, subgrid: bool = True, *, console: Console | None = None
+) -> tuple[FourNetworkEstimator, Path]:
+    """The estimator saved in ``model``, or the preset's (trained first if not cached), with
+    its sub-grid refinement on or off; and the directory it came from.
+
+    ``$ENDOSERVO_JOBS`` and ``preset`` are checked first, even when ``model`` makes the
+    preset unused, so that a bad value fails before a model is loaded or trained.
+    """
+    from endoservo.estimation import FourNetworkEstimator
+    from endoservo.experiments.presets import ensure_model, get_preset
+    from endoservo.parallel import jobs_from_env
+
+    console = console or Console()
+    jobs_from_env()  # a bad $ENDOSERVO_JOBS fails before the model is loaded or trained
+    get_preset(preset)  # a bad --preset is an error even when --model makes it unused
+    if model is not None:
+        est = FourNetworkEstimator.load(model)
+        console.print(f"model: {model}")
+        directory = model
+    else:
+        est, directory, built = ensure_model(get_preset(preset), jobs=None)
+        console.print(f"model: {directory}" + (" (trained now)" if built else " (cached)"))
+    est.subgrid = subgrid
+    return est, directory
+
+
+def run_experiment(
+    profile: Profile,
+    sheath_deg: float,
+    compensator: str,
+    base: ClosedLoopConfig,
+    master: SineTrajectory | tuple[np.ndarray, np.ndarray],
+    *,
+    seed: int = 0,
+    estimator: Any = None,
+    background: str | Path = "colon",
+    csv_path: Path,
+    loop_png: Path,
+) -> tuple[ClosedLoopResult, list[dict[str, Any]], Path]:
+    """One closed-loop trial: its metrics, its whole time series as CSV and its loop plot.
+
+    Parameters
+    ----------
+    profile
+        The plant profile.
+    sheath_deg
+        The extra sheath bend (deg).
+    compensator
+        One of :data:`~endoservo.experiments.closed_loop.COMPENSATORS`; a vision one needs
+        ``estimator``.
+    base
+        The closed-loop settings (checked against the plant), to which ``compensator`` and
+        ``seed`` are applied.
+    master
+        The master trajectory (e.g. from
+        :func:`~endoservo.experiments.master.master_trajectory`).
+    seed
+        Seeds the teleoperation master and the camera.
+    estimator, background
+        The pose estimator and what the endoscope films.
+    csv_path, loop_png
+        Where the time series (every tick, motor positions included) and the loop plot go.
+
+    Returns
+    -------
+    tuple
+        The trial's result, the per-joint metrics rows over the evaluated window (the
+        lead-in of :func:`~endoservo.experiments.master.discard_s` left out), and the plot's
+        path.
+    """
+    from endoservo.experiments.closed_loop import closed_loop_metrics, evaluation_mask
+    from endoservo.experiments.master import discard_s
+    from endoservo.experiments.rundir import write_timeseries_csv
+    from endoservo.experiments.table2 import run_trial
+    from endoservo.parallel import LOOP_TORCH_THREADS, torch_threads
+    from endoservo.plots.fig8 import plot_fig8
+
+    cfg = dataclasses.replace(base, compensator=compensator, seed=seed, observe_vision=False)
+    with torch_threads(LOOP_TORCH_THREADS):
+        res = run_trial(
+            profile.plant, sheath_deg, cfg, master, estimator=estimator, background=background,
+            trial=seed,
+        )  # fmt: skip
+    lead_in_s = discard_s(master)
+    rows = closed_loop_metrics(res, evaluation_mask(res.t_s, lead_in_s))
+    write_timeseries_csv(csv_path, res.columns(motors=True), every=1)
+    fig = plot_fig8(  # the loop the metrics evaluated: the same lead-in left out
+        {(float(sheath_deg), compensator): res},
+        [sheath_deg],
+        master if isinstance(master, SineTrajectory) else SineTrajectory(),
+        loop_png,
+        [compensator],
+        discard_s=lead_in_s,
+    )
+    return res, rows, fig
 
 
 def _figure_name(kind: str, background: str | Path | None = None) -> str:

@@ -315,10 +315,10 @@ def test_run_refuses_an_out_it_would_destroy(tmp_path, monkeypatch, where):
 def test_table2_trials_in_parallel_equal_the_serial_ones(cache):
     """Two worker processes give Table II's rows bit for bit (but for the measured
     latency), and the same examples."""
-    from endoservo.cli.pose import load_estimator
     from endoservo.experiments.closed_loop import ClosedLoopConfig, sine_evaluation_mask
     from endoservo.experiments.table2 import run_table2, trial_count
     from endoservo.experiments.trajectories import SineTrajectory
+    from endoservo.jobs import load_estimator
     from endoservo.plant.profiles import load_profile
 
     est, _ = load_estimator(None, "quick")
@@ -351,8 +351,7 @@ def test_table2_trials_in_parallel_equal_the_serial_ones(cache):
 
 
 def test_pose_evaluation_in_parallel_equals_the_serial_one(cache, monkeypatch):
-    from endoservo.cli.pose import load_estimator
-    from endoservo.jobs import run_pose_evaluation
+    from endoservo.jobs import load_estimator, run_pose_evaluation
 
     est, _ = load_estimator(None, "quick")
     runs = {}

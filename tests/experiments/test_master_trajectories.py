@@ -187,6 +187,8 @@ def test_a_master_by_name_names_the_parameter_in_its_errors(tmp_path):
 def test_the_metrics_lead_in_is_the_sines_first_period_or_five_seconds_at_most():
     from endoservo.experiments.master import DISCARD_S, discard_s
 
-    assert discard_s("sine", 35.0) == SineTrajectory().period_s
-    assert discard_s("teleop", 35.0) == DISCARD_S == 5.0
-    assert discard_s("m.csv", 10.0) == pytest.approx(2.0)  # a fifth of a short master
+    assert discard_s(SineTrajectory()) == SineTrajectory().period_s == 5.0
+    assert discard_s(SineTrajectory(frequency_hz=0.5)) == 2.0  # the master's own period
+    assert discard_s(teleop_trajectory(35.0, 0.001, 0)) == DISCARD_S == 5.0
+    t = 0.001 * np.arange(1, 10_001)  # a 10 s CSV master: a fifth of it
+    assert discard_s((t, np.zeros((t.size, 2)))) == pytest.approx(2.0)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import Annotated, Any
 
 import typer
 from rich.console import Console
@@ -12,9 +12,6 @@ from rich.table import Table
 
 from endoservo.errors import EndoservoError, check_int
 from endoservo.io import ensure_output_dir, write_json_atomic
-
-if TYPE_CHECKING:
-    from endoservo.experiments.closed_loop import ClosedLoopConfig
 
 console = Console()
 
@@ -77,45 +74,6 @@ def background_inputs(backgrounds: Sequence[str | Path]) -> list[tuple[str, Path
     from endoservo.scene.backgrounds import BUILTIN_BACKGROUNDS
 
     return file_inputs("--background", backgrounds, BUILTIN_BACKGROUNDS)
-
-
-#: Joints of every closed loop the commands run (θ1, θ2).
-LOOP_JOINTS = 2
-
-
-def loop_config(path: Path | None, n_joints: int, dt_s: float) -> ClosedLoopConfig:
-    """The closed-loop settings of ``--loop-config`` (the defaults without one), checked
-    against the plant's ``n_joints`` and time step ``dt_s`` (s) before any work.
-
-    The command, not the file, chooses the compensator, the seed and ``observe_vision``:
-    they are reset to their defaults here, so a file copied from a run's ``config.json``
-    does not change what the command runs (nor the run's cache key).
-    """
-    import dataclasses
-
-    from endoservo.experiments.closed_loop import ClosedLoopConfig, load_loop_config
-
-    if n_joints != LOOP_JOINTS:
-        raise EndoservoError(
-            f"the plant profile has n_joints={n_joints}; valid: {LOOP_JOINTS} (the closed "
-            "loop's masters, estimator and Eq. 5-6 are for θ1 and θ2)"
-        )
-    default = ClosedLoopConfig()
-    if path is None:
-        config = default
-    else:
-        config = dataclasses.replace(
-            load_loop_config(path),
-            compensator=default.compensator,
-            seed=default.seed,
-            observe_vision=default.observe_vision,
-        )
-    try:
-        config.check_plant(n_joints, dt_s)
-    except EndoservoError as exc:
-        where = f"--loop-config={path}" if path is not None else "the default loop config"
-        raise EndoservoError(f"{where}: {exc}") from None
-    return config
 
 
 #: The most timed repetitions a ``bench`` command takes.

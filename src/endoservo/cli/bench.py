@@ -14,7 +14,6 @@ from ._common import (
     check_json_path,
     check_repeats,
     console,
-    loop_config,
     maybe_write_json,
 )
 
@@ -82,32 +81,21 @@ def bench_loop(
     json_path: JsonOpt = None,
 ) -> None:
     """Real-time factor of a vision-pid trial, rendering and estimation included (target >= 5)."""
-    import torch
-
     from endoservo.errors import check_range
-    from endoservo.experiments.bench import DURATION_RANGE_S, run_loop_benchmark
-    from endoservo.experiments.sensors import SimulatedCamera
-    from endoservo.parallel import LOOP_TORCH_THREADS, torch_threads
+    from endoservo.experiments.bench import (
+        DURATION_RANGE_S,
+        LOOP_BENCH_PROFILE,
+        run_vision_loop_benchmark,
+    )
+    from endoservo.experiments.closed_loop import checked_loop_config
+    from endoservo.jobs import load_estimator
     from endoservo.plant.profiles import load_profile
-    from endoservo.plant.tsm import TendonSheathPlant
-    from endoservo.scene import EndoscopeRenderer, SceneConfig
 
     # Bad input fails before the model is loaded (or trained).
     check_range("--duration-s", duration_s, *DURATION_RANGE_S, " s")
-    plant = TendonSheathPlant(load_profile("paper").plant, 180.0)
-    config = loop_config(loop_config_path, plant.n_joints, plant.dt_s)
-    est, _ = pose.load_estimator(model, preset)
-    renderer = EndoscopeRenderer(SceneConfig(), background="colon", seed=0)
-    # The estimator gets as many torch threads as in `experiment` and `run`.
-    with torch_threads(LOOP_TORCH_THREADS):
-        figures = run_loop_benchmark(
-            plant,
-            SimulatedCamera(renderer, plant, frame_period_s=config.vision_schedule().period_s),
-            est,
-            config=config,
-            duration_s=duration_s,
-        )
-        figures["torch_threads"] = torch.get_num_threads()
-    renderer.close()
+    plant = load_profile(LOOP_BENCH_PROFILE).plant
+    config = checked_loop_config(loop_config_path, plant.n_joints, plant.dt_s)
+    est, _ = load_estimator(model, preset, console=console)
+    figures = run_vision_loop_benchmark(est, config, duration_s=duration_s)
     _print("closed loop with vision (render + estimate + plant + compensator)", figures)
     maybe_write_json(json_path, figures)

@@ -17,13 +17,12 @@ from ._common import (
     check_json_path,
     console,
     file_inputs,
-    loop_config,
     maybe_write_json,
     profile_inputs,
     refuse_overwriting_inputs,
     rows_table,
 )
-from .pose import SubgridOpt, load_estimator
+from .pose import SubgridOpt
 
 
 def experiment(
@@ -58,27 +57,16 @@ def experiment(
     ] = None,
 ) -> None:
     """Run one closed-loop trial and report hysteresis size, RMSE and estimation quality."""
-    import dataclasses
-
     from endoservo.experiments.closed_loop import (
         COMPENSATORS,
         VISION_COMPENSATORS,
-        closed_loop_metrics,
-        evaluation_mask,
+        checked_loop_config,
     )
-    from endoservo.experiments.master import (
-        NAMED_MASTERS,
-        check_master_spec,
-        discard_s,
-        master_trajectory,
-    )
+    from endoservo.experiments.master import NAMED_MASTERS, check_master_spec, master_trajectory
     from endoservo.experiments.pose_eval import check_backgrounds
-    from endoservo.experiments.rundir import bend_label, write_timeseries_csv
-    from endoservo.experiments.table2 import run_trial
-    from endoservo.experiments.trajectories import SineTrajectory
-    from endoservo.parallel import LOOP_TORCH_THREADS, torch_threads
+    from endoservo.experiments.rundir import bend_label
+    from endoservo.jobs import load_estimator, run_experiment
     from endoservo.plant.config import check_sheath_bend_deg
-    from endoservo.plots.fig8 import plot_fig8
 
     check_choice("--compensator", compensator, COMPENSATORS)
     check_master_spec(trajectory, "--trajectory")
@@ -94,22 +82,17 @@ def experiment(
     ]
     refuse_overwriting_inputs(inputs, [("--out", csv), ("--out", loop_png), ("--json", json_path)])
     prof = load_profile(profile)
-    base = loop_config(loop_config_path, prof.plant.n_joints, prof.plant.dt_s)
+    base = checked_loop_config(loop_config_path, prof.plant.n_joints, prof.plant.dt_s)
     check_backgrounds([background])  # a bad name or file fails now, not after the model
-    traj = master_trajectory(trajectory, prof.plant.dt_s, seed, name="--trajectory")
+    master = master_trajectory(trajectory, prof.plant.dt_s, seed, name="--trajectory")
     ensure_output_dir(out)  # after every input check: a refused command leaves no directory
     estimator = None
     if compensator in VISION_COMPENSATORS:
-        estimator, _ = load_estimator(model, preset, subgrid)
-    cfg = dataclasses.replace(base, compensator=compensator, seed=seed, observe_vision=False)
-    with torch_threads(LOOP_TORCH_THREADS):
-        res = run_trial(
-            prof.plant, sheath_deg, cfg, traj, estimator=estimator, background=background,
-            trial=seed,
-        )  # fmt: skip
-    lead_in_s = discard_s(trajectory, float(res.t_s[-1]))
-    mask = evaluation_mask(res.t_s, lead_in_s)
-    rows = closed_loop_metrics(res, mask)
+        estimator, _ = load_estimator(model, preset, subgrid, console=console)
+    res, rows, fig = run_experiment(
+        prof, sheath_deg, compensator, base, master, seed=seed, estimator=estimator,
+        background=background, csv_path=csv, loop_png=loop_png,
+    )  # fmt: skip
     console.print(
         rows_table(
             f"{compensator} at {sheath_deg:g}°, {trajectory}, {res.realtime_factor:.1f}× real time",
@@ -123,15 +106,6 @@ def experiment(
                 "latency_ms_p99",
             ],
         )
-    )
-    write_timeseries_csv(csv, res.columns(motors=True), every=1)
-    fig = plot_fig8(  # the loop the metrics evaluated: the same lead-in left out
-        {(float(sheath_deg), compensator): res},
-        [sheath_deg],
-        SineTrajectory(),
-        loop_png,
-        [compensator],
-        discard_s=lead_in_s,
     )
     console.print(f"wrote {csv} and {fig}")
     maybe_write_json(

@@ -12,6 +12,7 @@ import typer
 
 from endoservo.errors import EndoservoError
 from endoservo.io import ensure_output_dir, read_bytes
+from endoservo.jobs import load_estimator
 from endoservo.scene import BUILTIN_BACKGROUNDS
 
 from ._common import (
@@ -48,26 +49,6 @@ BackgroundOpt = Annotated[
     list[str] | None,
     typer.Option("--background", help="Background name or image path; repeat. Default: built-ins."),
 ]
-
-
-def load_estimator(model: Path | None, preset: str, subgrid: bool = True):
-    """The estimator in ``model``, or the preset's (trained first if not cached), with its
-    sub-grid refinement on or off."""
-    from endoservo.estimation import FourNetworkEstimator
-    from endoservo.experiments.presets import ensure_model, get_preset
-    from endoservo.parallel import jobs_from_env
-
-    jobs_from_env()  # a bad $ENDOSERVO_JOBS fails before the model is loaded or trained
-    get_preset(preset)  # a bad --preset is an error even when --model makes it unused
-    if model is not None:
-        est = FourNetworkEstimator.load(model)
-        console.print(f"model: {model}")
-        directory = model
-    else:
-        est, directory, built = ensure_model(get_preset(preset), jobs=None)
-        console.print(f"model: {directory}" + (" (trained now)" if built else " (cached)"))
-    est.subgrid = subgrid
-    return est, directory
 
 
 @dataset_app.command("build")
@@ -129,7 +110,7 @@ def estimate(
     """Estimate θ1, θ2 from each image: prints the angles, the confidence and the time."""
     refuse_overwriting_inputs(file_inputs("image", images), [("--json", json_path)])
     frames = [read_image(p) for p in images]
-    est, _ = load_estimator(model, preset, subgrid)
+    est, _ = load_estimator(model, preset, subgrid, console=console)
     rows = []
     for path, frame in zip(images, frames, strict=True):
         e = est.estimate(frame)
@@ -199,7 +180,7 @@ def evaluate_pose_cmd(
         background_inputs(bgs), [("--json", json_path), *(("--out", f) for f in written)]
     )
     ensure_output_dir(out)  # after the input checks: a refused command leaves no directory
-    est, _ = load_estimator(model, preset, subgrid)
+    est, _ = load_estimator(model, preset, subgrid, console=console)
     rows, _, figures = run_pose_evaluation(est, preset, bgs, out, console=console)
     console.print(
         rows_table(
@@ -223,7 +204,7 @@ def bench_pose(
     from endoservo.estimation.bench import run_pose_benchmark
 
     check_repeats(repeats)  # before the model is loaded (or trained)
-    est, _ = load_estimator(model, preset)
+    est, _ = load_estimator(model, preset, console=console)
     figures = run_pose_benchmark(est, repeats=repeats)
     console.print(json.dumps(figures, indent=2))
     maybe_write_json(json_path, figures)

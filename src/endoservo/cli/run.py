@@ -12,11 +12,10 @@ from typing import Annotated
 import typer
 
 from endoservo.errors import check_choice
-from endoservo.experiments.presets import PRESET_NAMES
 from endoservo.parallel import jobs_from_env
 from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile
 
-from ._common import LoopConfigOpt, console, loop_config, rows_table
+from ._common import LoopConfigOpt, console, rows_table
 
 
 def run(
@@ -28,13 +27,15 @@ def run(
     loop_config_path: LoopConfigOpt = None,
 ) -> None:
     """Run the main job: pose model, Fig. 7, Table II and Fig. 8, into OUT."""
+    from endoservo.experiments.closed_loop import checked_loop_config
+    from endoservo.experiments.presets import PRESET_NAMES
     from endoservo.experiments.rundir import check_run_out
     from endoservo.jobs import run_main_job
 
     check_choice("--preset", preset, PRESET_NAMES)
     jobs_from_env()  # a bad $ENDOSERVO_JOBS fails now, not after the model is loaded
     prof = load_profile(profile)
-    base = loop_config(loop_config_path, prof.plant.n_joints, prof.plant.dt_s)
+    base = checked_loop_config(loop_config_path, prof.plant.n_joints, prof.plant.dt_s)
     # after the input checks: a refused command leaves no --out directory behind
     target = check_run_out(out)  # a link's target: the directory that is replaced
     results = run_main_job(preset, prof, base, out, target, console=console)

@@ -3,7 +3,9 @@
 :func:`run_plant_benchmark` times the plant alone: wall time per simulated second, both
 joints at 1 kHz, on one core.
 
-:func:`run_loop_benchmark` gives the real-time factor and per-tick overhead of the runner.
+:func:`run_loop_benchmark` gives the real-time factor and per-tick overhead of the runner,
+and :func:`run_vision_loop_benchmark` runs it as ``endoservo bench loop`` does: the
+simulated endoscope and the trained estimator, at 180° on the ``paper`` profile.
 The trajectory is run closed loop with the given camera, estimator and compensator, with
 every plant call (``step`` or ``simulate``) timed inside the loop. The runner's overhead
 per tick (compensator, bookkeeping, scheduling) is what remains of the wall time after the
@@ -26,6 +28,9 @@ from endoservo.plant.tsm import TendonSheathPlant
 from .closed_loop import ClosedLoopConfig, run_closed_loop
 from .trajectories import SineTrajectory, reference_sine
 
+#: The plant profile and sheath bend (deg) :func:`run_vision_loop_benchmark` runs at.
+LOOP_BENCH_PROFILE = "paper"
+LOOP_BENCH_SHEATH_DEG = 180.0
 #: Ticks of the untimed warm-up before a loop benchmark.
 WARMUP_TICKS = 100
 #: Accepted simulated durations of a loop benchmark (s).
@@ -213,3 +218,45 @@ def run_plant_benchmark(config: PlantConfig | None = None, repeats: int = 30) ->
         "mean_solver_iterations": stats["mean_iterations"],
         "fallback_fraction": stats["fallbacks"] / max(stats["steps"], 1.0),
     }
+
+
+def run_vision_loop_benchmark(
+    estimator: Any,
+    config: Any = None,
+    *,
+    duration_s: float = 10.0,
+    background: str = "colon",
+) -> dict[str, float | int | str]:
+    """:func:`run_loop_benchmark` with vision: the plant of :data:`LOOP_BENCH_PROFILE` at
+    :data:`LOOP_BENCH_SHEATH_DEG`, filmed by the simulated endoscope (seed 0), estimated
+    by ``estimator`` with the closed loop's torch threads (as in ``experiment`` and
+    ``run``).
+
+    Returns
+    -------
+    dict
+        :func:`run_loop_benchmark`'s figures, plus ``torch_threads``.
+    """
+    import torch
+
+    from endoservo.parallel import LOOP_TORCH_THREADS, torch_threads
+    from endoservo.plant.profiles import load_profile
+    from endoservo.scene import EndoscopeRenderer, SceneConfig
+
+    from .sensors import SimulatedCamera
+
+    config = config or ClosedLoopConfig(compensator="vision-pid")
+    plant = TendonSheathPlant(load_profile(LOOP_BENCH_PROFILE).plant, LOOP_BENCH_SHEATH_DEG)
+    renderer = EndoscopeRenderer(SceneConfig(), background=background, seed=0)
+    try:
+        with torch_threads(LOOP_TORCH_THREADS):
+            camera = SimulatedCamera(
+                renderer, plant, frame_period_s=config.vision_schedule().period_s
+            )
+            figures = run_loop_benchmark(
+                plant, camera, estimator, config=config, duration_s=duration_s
+            )
+            figures["torch_threads"] = torch.get_num_threads()
+    finally:
+        renderer.close()
+    return figures

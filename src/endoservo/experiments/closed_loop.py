@@ -346,6 +346,42 @@ def identify_feedforward(
     return ModelFeedForward(model, plant_config.dt_s, cfg)
 
 
+#: Joints of every closed loop the commands and jobs run (θ1, θ2).
+LOOP_JOINTS = 2
+
+
+def checked_loop_config(path: str | Path | None, n_joints: int, dt_s: float) -> ClosedLoopConfig:
+    """The closed-loop settings of the file ``path`` (``--loop-config``; the defaults
+    without one), checked against the plant's ``n_joints`` and time step ``dt_s`` (s)
+    before any work.
+
+    The command, not the file, chooses the compensator, the seed and ``observe_vision``:
+    they are reset to their defaults here, so a file copied from a run's ``config.json``
+    does not change what the command runs (nor the run's cache key).
+    """
+    if n_joints != LOOP_JOINTS:
+        raise EndoservoError(
+            f"the plant profile has n_joints={n_joints}; valid: {LOOP_JOINTS} (the closed "
+            "loop's masters, estimator and Eq. 5-6 are for θ1 and θ2)"
+        )
+    default = ClosedLoopConfig()
+    if path is None:
+        config = default
+    else:
+        config = dataclasses.replace(
+            load_loop_config(path),
+            compensator=default.compensator,
+            seed=default.seed,
+            observe_vision=default.observe_vision,
+        )
+    try:
+        config.check_plant(n_joints, dt_s)
+    except EndoservoError as exc:
+        where = f"--loop-config={path}" if path is not None else "the default loop config"
+        raise EndoservoError(f"{where}: {exc}") from None
+    return config
+
+
 def build_compensator(
     config: ClosedLoopConfig, n_joints: int, *, plant_config: Any = None
 ) -> Compensator:

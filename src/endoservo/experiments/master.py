@@ -15,7 +15,7 @@ Both return ``(t_s (T,), theta_d_deg (T, 2))`` with ``t_s = dt_s·(1..T)``, the 
 
 ``master_trajectory``, ``discard_s``
     A trial's master by name (``sine``, ``teleop`` or a CSV path, as ``endoservo
-    experiment --trajectory`` takes it), and the lead-in its metrics leave out.
+    experiment --trajectory`` takes it), and the lead-in a trial's metrics leave out.
 """
 
 from __future__ import annotations
@@ -286,12 +286,13 @@ def master_trajectory(
     return t_s, theta_d
 
 
-def discard_s(spec: str, duration_s: float) -> float:
-    """Seconds at the start of a trial that its metrics leave out (s).
+def discard_s(master: SineTrajectory | tuple[FloatArray, FloatArray]) -> float:
+    """Seconds at the start of a trial on ``master`` that its metrics leave out (s).
 
-    The reference sine's first period (its blend-in from rest) for ``sine``; otherwise
-    :data:`DISCARD_S`, but at most a fifth of a shorter trial of ``duration_s``.
+    A sine's first period (its blend-in from rest); for a sampled master ``(t_s, θ_d)``,
+    :data:`DISCARD_S`, but at most a fifth of a shorter one.
     """
-    if spec == "sine":
-        return SineTrajectory().period_s
-    return min(DISCARD_S, 0.2 * duration_s)
+    if isinstance(master, SineTrajectory):
+        return master.period_s
+    t_s = np.asarray(master[0], dtype=np.float64)
+    return min(DISCARD_S, 0.2 * float(t_s[-1]))

@@ -23,8 +23,6 @@ import numpy as np
 from endoservo.errors import EndoservoError
 from endoservo.io import ensure_output_dir, staging_dir, temp_prefix, write_text_atomic
 
-from .presets import cache_root
-
 
 def source_hash() -> str:
     """First 16 hex digits of the SHA-256 of the package's Python sources.
@@ -89,6 +87,8 @@ def check_run_out(out: Path) -> Path:
         writable (it could not be renamed), is or contains the current directory or the
         cache, or holds anything that is not a run's.
     """
+    from .presets import cache_root  # lazily: the presets import torch
+
     ensure_output_dir(out)
     target = out.resolve()
     for kept, what in ((Path.cwd(), "the current directory"), (cache_root(), "the cache")):
@@ -117,8 +117,9 @@ def check_run_out(out: Path) -> Path:
 def check_replaceable(out: Path, target: Path) -> None:
     """Raise unless ``target`` (``--out`` resolved) is absent, empty or an earlier run's.
 
-    :func:`check_run_out` calls it before the work, and ``run`` again just before it
-    replaces the directory: a file the user put there during the run is kept, not deleted.
+    :func:`check_run_out` calls it before the work, and
+    :func:`~endoservo.jobs.run_main_job` again just before it replaces the directory: a
+    file the user put there during the run is kept, not deleted.
     """
     try:
         entries = sorted(p.name for p in target.iterdir())
