@@ -101,7 +101,8 @@ def run_experiment(
         The master trajectory (e.g. from
         :func:`~endoservo.experiments.master.master_trajectory`).
     seed
-        Seeds the teleoperation master and the camera.
+        The trial's seed: it seeds the camera (the master is already built; seed a
+        teleoperation master with the same value).
     estimator, background
         The pose estimator and what the endoscope films.
     csv_path, loop_png
