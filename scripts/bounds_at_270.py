@@ -10,9 +10,11 @@ error is involved, and prints the hysteresis size per joint for:
   estimator and no latency);
 * ``encoder-pid-1khz`` with its own tuned gains (the best this PID structure reaches);
 
-each on the profile as shipped and on the same profile with the joint damping set to
-~0. It then sweeps the limit on |f| of the 1 kHz encoder PID (15°, 25°, 40°), printing
-for each the best θ2 over a small gain grid (about 40 s): 25° is better than 15°, but
+each on the profile as shipped, on the same profile with the joint damping set to ~0,
+and with the servos' rate limit doubled (540 °/s; θ2 barely moves, so the servos' speed
+is not what limits it). It then sweeps the limit on |f| of the 1 kHz encoder PID (15°,
+25°, 40°), printing for each the best θ2 over a small gain grid (about 40 s): 25° is
+better than 15°, but
 40° is worse again, so not even this 1 kHz encoder feedback gets θ2 at 270° below about
 10.5°. With ``--oracle`` it then runs
 :func:`~endoservo.experiments.bounds.preview_inversion`
@@ -27,7 +29,7 @@ kept in ``paper``; with the pulled tendon passing e^(−μΦ) ≈ 8 % of its ten
 449° of wrap, that damping makes the joint a slow first-order lag, which no 30 Hz
 feedback on the error can undo.
 
-    .venv/bin/python scripts/bounds_at_270.py            # about 1 min
+    .venv/bin/python scripts/bounds_at_270.py            # about 1.5 min
     .venv/bin/python scripts/bounds_at_270.py --oracle   # 6-12 min in all on 2 cores
 """
 
@@ -52,6 +54,8 @@ from endoservo.plant.tsm import TendonSheathPlant
 BEND_DEG = 270.0
 #: Stands in for "no joint damping" (the config requires a positive value), N·mm·s/rad.
 NO_DAMPING_NMMS_PER_RAD = 1e-6
+#: How much faster than the profile's servos the third column's are (rate limit).
+FAST_SERVO_FACTOR = 2.0
 #: The oracle's runs: (bend, limit on |f|), deg.
 ORACLE_RUNS = ((0.0, 15.0), (90.0, 15.0), (180.0, 15.0), (270.0, 15.0), (270.0, 25.0),
                (270.0, 40.0))  # fmt: skip
@@ -84,17 +88,25 @@ def main() -> None:
             plant_config.tendon, joint_damping_nmms_per_rad=NO_DAMPING_NMMS_PER_RAD
         ),
     )
+    fast_servos = dataclasses.replace(
+        plant_config,
+        motor=dataclasses.replace(
+            plant_config.motor,
+            max_speed_deg_s=FAST_SERVO_FACTOR * plant_config.motor.max_speed_deg_s,
+        ),
+    )
     traj = reference_sine(plant_config.n_joints, periods=5)
     print(f"hysteresis size at {BEND_DEG:g}°, θ1 / θ2 (deg)")
-    print(f"{'compensator':<18} {'paper profile':>15} {'no joint damping':>18}")
+    fast_label = f"servos {FAST_SERVO_FACTOR:g}x faster"
+    print(f"{'compensator':<18} {'paper profile':>15} {'no joint damping':>18} {fast_label:>20}")
     for name in ("none", "encoder-pid-30hz", "encoder-pid-1khz"):
         cells = []
-        for config in (plant_config, undamped):
+        for config in (plant_config, undamped, fast_servos):
             plant = TendonSheathPlant(config, BEND_DEG)
             res = run_closed_loop(plant, traj, ClosedLoopConfig(compensator=name))
             rows = closed_loop_metrics(res, sine_evaluation_mask(res.t_s, traj))
             cells.append(" / ".join(f"{r['hysteresis_size_deg']:5.2f}" for r in rows))
-        print(f"{name:<18} {cells[0]:>15} {cells[1]:>18}")
+        print(f"{name:<18} {cells[0]:>15} {cells[1]:>18} {cells[2]:>20}")
     print(f"\nencoder-pid-1khz at {BEND_DEG:g}°, paper profile: the best θ2 over Kp in "
           f"{SWEEP_KP}, Ki in {SWEEP_KI_PER_S} /s, per limit on |f|")  # fmt: skip
     for limit in SWEEP_LIMITS_DEG:

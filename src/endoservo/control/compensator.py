@@ -220,9 +220,12 @@ class PIDConfig:
     estimate of 2° Gaussian noise at 30 Hz and 10 ms latency, minimising the worst
     hysteresis size over the bends 0/90/180/270. With them: hysteresis size ≈ 10-12° on
     θ1 at every bend, 8-10° on θ2 up to 180° and ≈ 18° at 270°; RMSE reduction 63-85%.
-    The estimate noise sets the floor of θ1 (an Ki·h·σ random walk in f), and at 270° the
-    dead zone the motors must cross at their rate limit sets that of θ2; a larger limit
-    winds the tendons further and makes 270° worse. Kd barely matters at 30 Hz.
+    The estimate noise sets the floor of θ1 (an Ki·h·σ random walk in f). At 270° the
+    joint's viscous lag behind the sheath's friction sets that of θ2, not the servos'
+    speed: in ``scripts/bounds_at_270.py`` the encoder bounds fall from 15.7°/10.5° (30 Hz/
+    1 kHz) to 9.1°/3.5° without the joint damping, and stay at 15.5°/10.5° with the rate
+    limit doubled. A larger limit winds the tendons further and makes 270° worse. Kd
+    barely matters at 30 Hz.
     """
 
     kp: tuple[float, ...] = (0.3, 0.3)
