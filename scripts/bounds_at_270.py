@@ -14,9 +14,8 @@ each on the profile as shipped, on the same profile with the joint damping set t
 and with the servos' rate limit doubled (540 °/s; θ2 barely moves, so the servos' speed
 is not what limits it). It then sweeps the limit on |f| of the 1 kHz encoder PID (15°,
 25°, 40°), printing for each the best θ2 over a small gain grid (about 40 s): 25° is
-better than 15°, but
-40° is worse again, so not even this 1 kHz encoder feedback gets θ2 at 270° below about
-10.5°. With ``--oracle`` it then runs
+better than 15°, but 40° is worse again, so not even this 1 kHz encoder feedback gets
+θ2 at 270° below about 10.5°. With ``--oracle`` it then runs
 :func:`~endoservo.experiments.bounds.preview_inversion`
 (the exact plant, its full state and 100 ms of preview, holding f as the compensators
 do; 4 periods of the sine, the first discarded, to keep it short): with |f| <= 15° at
