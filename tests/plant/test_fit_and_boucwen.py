@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from endoservo.errors import EndoservoError
-from endoservo.plant.boucwen import BoucWenParams, BoucWenPlant, bouc_wen_response
+from endoservo.plant.boucwen import BoucWenParams, BoucWenPlant, _integrate, bouc_wen_response
 from endoservo.plant.config import PlantConfig, TendonSheathParams
 from endoservo.plant.fit import (
     PHYSICS_BOUNDS,
@@ -174,6 +174,25 @@ def test_bouc_wen_without_saturation_diverges_instead_of_hanging():
     _, h = bouc_wen_response(np.linspace(0.0, 30.0, 31), p)
     assert not np.isfinite(h[-1])
     assert np.isfinite(h[:2]).all()  # at 0° and 1° in, still finite
+
+
+def test_bouc_wen_with_cancelling_beta_and_gamma_takes_few_pieces_and_stays_accurate():
+    # β ≈ −γ, where a least-squares fit of a short recording wandered: loading is mild
+    # (β + γ ≈ 0.0015) and unloading stiff (γ − β ≈ −11). Bounding the stiffness of both
+    # directions by |β| + |γ| cut every loading sub-step into thousands of pieces (measured:
+    # 7276 per tick here, against 1.8 with each direction's own coefficient), and the fit
+    # ran for hours. The authors' model gives the same output either way (3.8 → 2.0 per
+    # tick).
+    p = BoucWenParams(a=0.52, beta=5.487, gamma=-5.4855, n=10.0, alpha=0.84, beta_s=2.1)
+    th = 20.0 * np.sin(np.linspace(0.0, 4.0 * np.pi, 2000))
+    h = np.empty_like(th)
+    pieces = _integrate(th, 0.0, 0.0, p.as_array(), h)
+    assert pieces <= 10 * th.size
+    # the same path sampled 8 times more finely reaches the same states (measured: 3.0e-4)
+    fine = np.interp(np.arange(8 * (th.size - 1) + 1) / 8.0, np.arange(th.size), th)
+    _, h_fine = bouc_wen_response(fine, p)
+    assert np.isfinite(h).all()
+    np.testing.assert_allclose(h, h_fine[::8], atol=1e-3)
 
 
 def test_bouc_wen_plant_protocol_and_step_equals_simulate():

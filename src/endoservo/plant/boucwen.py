@@ -14,9 +14,13 @@ dh = [A − (β·sign(dθ_d·h) + γ)|h|^n]·dθ_d, which makes it rate independ
 the command and a ramp over the same angles give the same h). Each command's change is
 cut into :data:`SUBSTEPS` sub-steps, and each of those into pieces integrated by Heun's
 method. The equation is stiff for the large exponents the fits produce (n ≈ 8): the
-local rate (|β| + |γ|)·n·|h|^(n−1) is ~16 per degree near saturation, where a plain
-explicit step of a few degrees overshoots and diverges. So a piece is kept below
-:data:`MAX_STIFF_STEP` / rate in θ_d and :data:`MAX_H_STEP` in h, and while loading h is
+local rate |β·s + γ|·n·|h|^(n−1), with s = sign(dθ_d·h) the direction, is ~16 per degree
+just after a reversal from saturation (unloading, |γ − β|), where a plain explicit step of
+a few degrees overshoots and diverges. So a piece is kept below :data:`MAX_STIFF_STEP` /
+rate in θ_d and :data:`MAX_H_STEP` in h (at a bound on the slope). Both use the
+direction's own coefficient: a bound for both directions, (|β| + |γ|), made the pieces
+of a model with β ≈ −γ (a fit's wandering) thousands of times too short while loading,
+so that one fit ran for hours. While loading h is
 held at the saturation h* = (A/(β + γ))^(1/n), which the exact solution approaches and
 never crosses. A model that does not saturate may diverge; its h is then inf or NaN.
 """
@@ -72,9 +76,14 @@ def _slope(h: float, d: float, a: float, beta: float, gamma: float, n: float) ->
 
 
 @njit(cache=True)
-def _integrate(theta_d: np.ndarray, h0: float, theta0: float, p: np.ndarray, out_h: np.ndarray):
+def _integrate(
+    theta_d: np.ndarray, h0: float, theta0: float, p: np.ndarray, out_h: np.ndarray
+) -> int:
+    """Integrate h along ``theta_d`` from (``theta0``, ``h0``) into ``out_h``, with the
+    parameters ``p`` (:meth:`BoucWenParams.as_array`); return the number of pieces it took
+    (the work done, which the tests bound)."""
     a, beta, gamma, n = p[0], p[1], p[2], p[3]
-    bg = abs(beta) + abs(gamma)
+    pieces = 0
     # Loading (dθ_d·h > 0) saturates at h* where dh/dθ_d = 0, if β + γ > 0 and A > 0; the
     # exact solution approaches h* and never crosses it.
     h_sat = (a / (beta + gamma)) ** (1.0 / n) if beta + gamma > 0.0 and a > 0.0 else np.inf
@@ -93,10 +102,12 @@ def _integrate(theta_d: np.ndarray, h0: float, theta0: float, p: np.ndarray, out
                     h = h_sat if h > 0.0 else -h_sat  # saturated for the rest of the sub-step
                     break
                 piece = abs(left)
-                rate = bg * n * ah ** (n - 1.0) if ah > 0.0 else 0.0
+                # this direction's coefficient: β + γ loading, γ − β unloading, γ at h = 0
+                c = (beta if loading else (-beta if left * h < 0.0 else 0.0)) + gamma
+                rate = abs(c) * n * ah ** (n - 1.0) if ah > 0.0 else 0.0  # |∂(dh/dθ)/∂h|
                 if rate * piece > MAX_STIFF_STEP:
                     piece = MAX_STIFF_STEP / rate
-                slope = abs(a) + bg * ah**n
+                slope = abs(a) + abs(c) * ah**n  # bounds |dh/dθ_d| in this direction
                 if slope * piece > MAX_H_STEP * max(ah, 1.0):
                     piece = MAX_H_STEP * max(ah, 1.0) / slope
                 d = left if piece >= abs(left) else (piece if left > 0.0 else -piece)
@@ -110,9 +121,10 @@ def _integrate(theta_d: np.ndarray, h0: float, theta0: float, p: np.ndarray, out
                 if loading and abs(h) > h_sat:
                     h = h_sat if h > 0.0 else -h_sat
                 left -= d
+                pieces += 1
         prev = theta_d[t]
         out_h[t] = h
-    return h
+    return pieces
 
 
 def bouc_wen_response(
