@@ -7,6 +7,7 @@ functions alike), so a lazy import inside a function cannot hide a dependency.
 from __future__ import annotations
 
 import ast
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -144,3 +145,61 @@ def test_the_import_reader_sees_lazy_relative_and_from_imports(tmp_path, monkeyp
         "control/fake.py imports endoservo.plant.tsm",
         "control/fake.py imports endoservo.plots",
     ]
+
+
+#: What :func:`loaded_violations` runs in a fresh interpreter: import every module of one
+#: stage (argv[1]), then print every module then loaded, one name per line.
+_LOAD_STAGE = """
+import importlib, pkgutil, sys
+stage = importlib.import_module("endoservo." + sys.argv[1])
+for info in pkgutil.walk_packages(stage.__path__, stage.__name__ + "."):
+    importlib.import_module(info.name)
+print("\\n".join(sorted(sys.modules)))
+"""
+
+
+#: The endoservo modules no stage may load by any chain (the top of the stack).
+TOP_LAYERS = ("endoservo.cli", "endoservo.jobs")
+
+
+def loaded_violations(stage: str, env: dict[str, str] | None = None) -> list[str]:
+    """The forbidden libraries (torch, mujoco, cv2, matplotlib: every non-endoservo name of
+    ``FORBIDDEN[stage]``) and top layers that importing every module of ``stage`` loads,
+    directly or through any chain of module-level imports (``importlib`` included), in a
+    fresh interpreter.
+
+    Other stages are the source check's part: a chain through stages each allowed to
+    import the next is allowed (``estimation`` reads ``dataset``, whose encoder labels
+    use ``plant.config``). Lazy imports inside functions are :func:`violations`'s part.
+    ``env``: the interpreter's environment (default: this one's).
+    """
+    out = subprocess.run(
+        [sys.executable, "-c", _LOAD_STAGE, stage], capture_output=True, text=True,
+        check=True, env=env,
+    )  # fmt: skip
+    libraries = [p for p in FORBIDDEN[stage] if not p.startswith("endoservo.")]
+    return sorted(
+        name for name in out.stdout.split()
+        if name in libraries or any(_matches(name, p) for p in TOP_LAYERS)
+    )  # fmt: skip
+
+
+@pytest.mark.parametrize("stage", sorted(FORBIDDEN))
+def test_stage_loads_nothing_forbidden_through_other_modules(stage):
+    """The source check sees one module's own imports; this one follows every chain."""
+    assert loaded_violations(stage) == []
+
+
+def test_the_load_check_follows_chains(tmp_path):
+    """The load check itself can fail: a stage module importing, through a module outside
+    every stage, one that imports torch is caught (run on a copy of the package)."""
+    import shutil
+
+    copy = tmp_path / "endoservo"
+    shutil.copytree(PACKAGE, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    (copy / "middleman.py").write_text("import torch\n", encoding="utf-8")
+    (copy / "plant" / "leak.py").write_text("import endoservo.middleman\n", encoding="utf-8")
+    env = {**os.environ, "PYTHONPATH": str(tmp_path)}
+    assert loaded_violations("plant", env) == ["torch"]
+    (copy / "middleman.py").write_text("import endoservo.jobs\n", encoding="utf-8")
+    assert "endoservo.jobs" in loaded_violations("plant", env)

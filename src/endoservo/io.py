@@ -232,6 +232,36 @@ def write_bytes_atomic(path: str | os.PathLike[str], data: bytes) -> Path:
     return atomic_write(path, lambda p: p.write_bytes(data))
 
 
+#: Image file types :func:`write_image_atomic` writes (OpenCV encodes by the suffix).
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+
+
+def check_image_suffix(path: str | os.PathLike[str], name: str) -> str:
+    """The lower-case suffix of the image path ``path`` (the parameter ``name``), checked
+    against :data:`IMAGE_SUFFIXES`."""
+    suffix = Path(path).suffix.lower()
+    if suffix not in IMAGE_SUFFIXES:
+        raise EndoservoError(
+            f"{name}={str(path)!r} has an unsupported image type {suffix or '(none)'!r}; "
+            f"valid: {', '.join(IMAGE_SUFFIXES)}"
+        )
+    return suffix
+
+
+def write_image_atomic(path: str | os.PathLike[str], image: Any) -> Path:
+    """Encode ``image`` (uint8; RGB (H, W, 3), or grey (H, W)) in the type the suffix of
+    ``path`` names and write it atomically. Colour is stored the way image files store
+    it, so that any viewer shows RGB."""
+    import cv2
+
+    suffix = check_image_suffix(path, "path")
+    data = cv2.cvtColor(image, cv2.COLOR_RGB2BGR) if image.ndim == 3 else image
+    ok, buf = cv2.imencode(suffix, data)
+    if not ok:
+        raise EndoservoError(f"could not encode the image as {suffix} for {str(path)!r}")
+    return write_bytes_atomic(path, buf.tobytes())
+
+
 def read_bytes(path: str | os.PathLike[str]) -> bytes:
     """The bytes of the file ``path``; an unreadable file is a clear error, not a traceback.
 

@@ -14,6 +14,9 @@ console it is given, for the command line and for scripts alike:
 :func:`run_main_job`
     The main job (``endoservo run``): the cached model, Fig. 7, the segmentation IoU,
     Table II and Fig. 8, into a run directory with ``results.json`` and ``report.md``.
+:func:`run_plant_loops`
+    The open-loop hysteresis loop of each bend (``endoservo plant loop``), optionally
+    over a bench recording and the model's simulation of it.
 """
 
 from __future__ import annotations
@@ -35,9 +38,12 @@ from endoservo.experiments.trajectories import SineTrajectory
 from endoservo.io import ensure_output_dir, replace_dir, staging_dir, write_json_atomic
 
 if TYPE_CHECKING:
+    from collections.abc import Sequence
+
     from endoservo.estimation import FourNetworkEstimator
     from endoservo.experiments.closed_loop import ClosedLoopConfig, ClosedLoopResult
     from endoservo.plant.profiles import Profile
+    from endoservo.plant.recordings import Recording
 
 #: The example strip's poses (θ1, θ2), deg: both ends of θ2, and θ1 across its range.
 STRIP_POSES_DEG = ((0.0, -40.0), (15.0, 20.0), (30.0, -10.0), (45.0, 35.0), (22.0, 0.0))
@@ -311,7 +317,6 @@ def run_main_job(
     from endoservo.experiments.presets import (
         LOOP,
         cache_root,
-        ensure_model,
         get_preset,
         preset_summary,
     )
@@ -366,8 +371,7 @@ def run_main_job(
         console.print(f"identical run found in the cache ({cached}); copied to {out}")
         return results
 
-    est, model_path = ensure_model(pose_preset, jobs=None)[:2]
-    console.print(f"model: {model_path}")
+    est, model_path = load_estimator(None, preset, console=console)
     ensure_output_dir(cached.parent, "the run cache directory")
     # a directory of this process's own: two identical runs at once do not share one
     work = staging_dir(cached.parent, f".{cached.name}.")
@@ -446,3 +450,64 @@ def run_main_job(
         shutil.rmtree(work, ignore_errors=True)  # gone already once published
         raise
     return results
+
+
+def loop_plot_name(bend_deg: float) -> str:
+    """File name of the loop plot of one bend: ``loop_bend_090.png``, ``loop_bend_090.5.png``
+    (:func:`~endoservo.experiments.rundir.bend_label`), so distinct bends never share."""
+    from endoservo.experiments.rundir import bend_label
+
+    return f"loop_bend_{bend_label(bend_deg)}.png"
+
+
+def run_plant_loops(
+    profile: Profile,
+    bends_deg: Sequence[float],
+    out: Path,
+    recordings: Sequence[Recording | None] | None = None,
+    *,
+    console: Console | None = None,
+) -> list[Path]:
+    """The open-loop hysteresis loop of the reference sine at each bend, one plot each.
+
+    Parameters
+    ----------
+    profile
+        The plant profile.
+    bends_deg
+        The sheath bends (deg), already checked; their plots go to
+        ``out /`` :func:`loop_plot_name` (``bend``).
+    out
+        The output directory (it must exist).
+    recordings
+        ``None``, or one entry per bend: a bench recording made at that bend, drawn in an
+        extra panel over the model's simulation of its desired signal, or ``None``.
+    console
+        Where each written plot is announced.
+
+    Returns
+    -------
+    list of Path
+        The plots, in the order of ``bends_deg``.
+    """
+    from endoservo.errors import EndoservoError
+    from endoservo.experiments.plant_sweep import run_open_loop
+    from endoservo.plant.fit import evaluate_physics
+    from endoservo.plots.loops import plot_open_loop
+
+    recs = list(recordings) if recordings is not None else [None] * len(bends_deg)
+    if len(recs) != len(bends_deg):
+        raise EndoservoError(
+            f"{len(recs)} recording(s) for {len(bends_deg)} bend(s); valid: one per bend"
+        )
+    console = console or Console()
+    paths = []
+    for bend, rec in zip(bends_deg, recs, strict=True):
+        run = run_open_loop(profile.plant, bend)
+        sim_rec = None
+        if rec is not None:
+            sim_rec = evaluate_physics(profile.plant, [rec], [bend])[0].simulated_deg
+        path = plot_open_loop(run, out / loop_plot_name(bend), profile.name, rec, sim_rec)
+        console.print(f"wrote {path}")
+        paths.append(path)
+    return paths

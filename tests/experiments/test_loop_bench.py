@@ -86,6 +86,8 @@ def test_plant_benchmark_reports_consistent_figures():
     from endoservo.experiments.bench import run_plant_benchmark
 
     out = run_plant_benchmark(load_profile("paper").plant, repeats=2)
+    assert out["samples"] == 10  # one whole 10 s run, however few seconds were asked for
+    assert run_plant_benchmark(load_profile("paper").plant, repeats=25)["samples"] == 20
     assert out["sim_seconds_per_wall_second"] == pytest.approx(1e3 / out["ms_per_sim_second"])
     assert 0.0 < out["ms_per_sim_second"] <= out["ms_per_sim_second_p99"]
     assert out["mean_solver_iterations"] >= 1.0

@@ -140,3 +140,25 @@ def test_check_joints_names_the_gains_of_another_plant():
     limits = JointLimits(low_deg=(-10.0,), high_deg=(10.0,))
     with pytest.raises(EndoservoError, match=r"feedforward.joint_limits is set for 1 joint"):
         ClosedLoopConfig(feedforward=FeedForwardConfig(joint_limits=limits)).check_joints(2)
+
+
+def test_checked_loop_config_names_the_file_as_its_caller_calls_it(tmp_path):
+    """The command's error names its option; a script's names the parameter."""
+    from endoservo.experiments.closed_loop import checked_loop_config
+
+    path = tmp_path / "loop.json"
+    path.write_text(json.dumps({"control_rate_hz": 500.0}))  # the plant runs at 1 kHz
+    with pytest.raises(EndoservoError, match=rf"^--loop-config={path}: .*control"):
+        checked_loop_config(path, 2, 0.001, name="--loop-config")
+    with pytest.raises(EndoservoError, match=rf"^loop_config={path}: "):
+        checked_loop_config(path, 2, 0.001)
+    three = {"kp": [0.3] * 3, "ki": [22.0] * 3, "kd": [0.0] * 3, "limit_deg": [15.0] * 3}
+    path.write_text(json.dumps({"pid": three}))  # gains for three joints
+    with pytest.raises(EndoservoError, match=r"pid is set for 3 joint\(s\)"):
+        checked_loop_config(path, 2, 0.001)
+    # the command, not the file, chooses the compensator and the seed
+    path.write_text(json.dumps({"compensator": "none", "seed": 4, "vision_rate_hz": 25.0}))
+    cfg = checked_loop_config(path, 2, 0.001)
+    assert (cfg.compensator, cfg.seed, cfg.vision_rate_hz) == ("vision-pid", 0, 25.0)
+    with pytest.raises(EndoservoError, match=r"n_joints=3; valid: 2"):
+        checked_loop_config(None, 3, 0.001)

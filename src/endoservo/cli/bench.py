@@ -36,7 +36,9 @@ def _print(title: str, figures: dict[str, float]) -> None:
 
 @app.command("plant")
 def bench_plant(
-    repeats: Annotated[int, typer.Option(help="Timed repetitions.")] = 30,
+    repeats: Annotated[
+        int, typer.Option(help="Timed simulated seconds (whole 10 s runs from rest).")
+    ] = 200,
     json_path: JsonOpt = None,
 ) -> None:
     """Wall time of one simulated second, both joints at 1 kHz (target: <= 50 ms)."""
@@ -94,7 +96,7 @@ def bench_loop(
     # Bad input fails before the model is loaded (or trained).
     check_range("--duration-s", duration_s, *DURATION_RANGE_S, " s")
     plant = load_profile(LOOP_BENCH_PROFILE).plant
-    config = checked_loop_config(loop_config_path, plant.n_joints, plant.dt_s)
+    config = checked_loop_config(loop_config_path, plant.n_joints, plant.dt_s, name="--loop-config")
     est, _ = load_estimator(model, preset, console=console)
     figures = run_vision_loop_benchmark(est, config, duration_s=duration_s)
     _print("closed loop with vision (render + estimate + plant + compensator)", figures)

@@ -82,7 +82,9 @@ def experiment(
     ]
     refuse_overwriting_inputs(inputs, [("--out", csv), ("--out", loop_png), ("--json", json_path)])
     prof = load_profile(profile)
-    base = checked_loop_config(loop_config_path, prof.plant.n_joints, prof.plant.dt_s)
+    base = checked_loop_config(
+        loop_config_path, prof.plant.n_joints, prof.plant.dt_s, name="--loop-config"
+    )
     check_backgrounds([background])  # a bad name or file fails now, not after the model
     master = master_trajectory(trajectory, prof.plant.dt_s, seed, name="--trajectory")
     ensure_output_dir(out)  # after every input check: a refused command leaves no directory

@@ -9,8 +9,8 @@ import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from endoservo.errors import EndoservoError, check_int
-from endoservo.experiments.plant_sweep import recording_row, run_open_loop, sweep
-from endoservo.experiments.rundir import bend_label
+from endoservo.experiments.plant_sweep import fit_profile, recording_row, sweep
+from endoservo.experiments.trajectories import PAPER_BENDS_DEG
 from endoservo.io import ensure_output_dir
 from endoservo.plant.config import check_sheath_bend_deg
 from endoservo.plant.fit import (
@@ -18,16 +18,9 @@ from endoservo.plant.fit import (
     MAX_GLOBAL_SAMPLES,
     MAX_LOCAL_STARTS,
     evaluate_physics,
-    fit_bouc_wen,
-    fit_physics,
     tendon_params_summary,
 )
-from endoservo.plant.profiles import (
-    DEFAULT_PROFILE,
-    Profile,
-    load_profile,
-    save_profile,
-)
+from endoservo.plant.profiles import DEFAULT_PROFILE, load_profile, save_profile
 from endoservo.plant.recordings import Recording, load_recording
 
 from ._common import (
@@ -42,7 +35,6 @@ from ._common import (
 
 app = typer.Typer(help="The tendon-sheath plant: sweeps, fitting to recordings, loop plots.")
 
-PAPER_BENDS_DEG = [0.0, 90.0, 180.0, 270.0]
 SWEEP_COLUMNS = ["bend_deg", "joint", "hysteresis_size_deg", "rmse_deg", "loop_width_deg",
                  "output_min_deg", "output_max_deg"]  # fmt: skip
 FIT_COLUMNS = ["recording", "bend_deg", "joint", "model", "hysteresis_size_deg",
@@ -79,7 +71,7 @@ def sweep_cmd(
 ) -> None:
     """Hysteresis size and RMSE per joint and bend, open loop, on the reference sine."""
     refuse_overwriting_inputs(profile_inputs(profile), [("--json", json_path)])
-    bends = _check_bends(bend_deg or PAPER_BENDS_DEG)
+    bends = _check_bends(bend_deg or list(PAPER_BENDS_DEG))
     prof = load_profile(profile)
     rows = sweep(prof.plant, bends)
     console.print(rows_table(f"open-loop sweep, profile {prof.name!r}", rows, SWEEP_COLUMNS))
@@ -99,12 +91,6 @@ def _load_all(
         )
     bends = _check_bends(bends)
     return [load_recording(p) for p in recordings], bends
-
-
-def loop_plot_name(bend_deg: float) -> str:
-    """File name of the loop plot of one bend: ``loop_bend_090.png``, ``loop_bend_090.5.png``
-    (:func:`~endoservo.experiments.rundir.bend_label`), so distinct bends never share."""
-    return f"loop_bend_{bend_label(bend_deg)}.png"
 
 
 @app.command("fit")
@@ -136,47 +122,20 @@ def fit_cmd(
     check_int("--local-starts", local_starts, 1, MAX_LOCAL_STARTS)
     check_int("--max-evaluations", max_evaluations, 1, MAX_EVALUATIONS)
     recs, bends = _load_all(recordings, bend_deg)
-    names = [r.name for r in recs]
-    twice = sorted({n for n in names if names.count(n) > 1})
-    if twice:  # the profile's rmse_deg and bouc_wen_per_recording are keyed by file name
-        raise EndoservoError(
-            f"recordings share the file name(s) {twice}, which key the fitted profile's "
-            "per-recording entries; valid: recordings with distinct file names"
-        )
     base = load_profile(profile)
     with Progress(TextColumn("[bold]fitting[/]"), BarColumn(), TextColumn("{task.completed} sims"),
                   TextColumn("best RMSE {task.fields[best]:.2f}°"), TimeElapsedColumn(),
                   console=console, transient=True) as bar:  # fmt: skip
         task = bar.add_task("fit", total=None, best=float("nan"))
-        result = fit_physics(
-            recs, bends, base.plant, global_samples=global_samples, local_starts=local_starts,
+        fitted, rows = fit_profile(
+            recs, bends, base.plant, name=out.stem, bouc_wen=bouc_wen,
+            global_samples=global_samples, local_starts=local_starts,
             max_evaluations=max_evaluations,
             progress=lambda n, best: bar.update(task, completed=n, best=best),
         )  # fmt: skip
-    rows = [recording_row(r, f.bend_deg, f.simulated_deg, f.rmse_deg, "physics")
-            for r, f in zip(recs, result.fits, strict=True)]  # fmt: skip
-    bw_params = {}
-    if bouc_wen:
-        for rec, bend in zip(recs, bends, strict=True):
-            bw = fit_bouc_wen(rec, bend)
-            rows.append(recording_row(rec, bend, bw.fit.simulated_deg, bw.fit.rmse_deg, "bouc-wen"))
-            bw_params[rec.name] = {"bend_deg": bend, **vars(bw.params)}
-    fitted = Profile(
-        name=out.stem,
-        description="identified by `endoservo plant fit` from " + ", ".join(r.name for r in recs),
-        plant=result.config,
-        fit={
-            "recordings": [
-                {"name": r.name, "bend_deg": b} for r, b in zip(recs, bends, strict=True)
-            ],
-            "rmse_deg": {f.recording: f.rmse_deg for f in result.fits},
-            "evaluations": result.evaluations,
-            "bouc_wen_per_recording": bw_params,
-        },
-    )
     save_profile(out, fitted)
     console.print(rows_table("fit: RMSE per recording", rows, FIT_COLUMNS))
-    for k, v in tendon_params_summary(result.config.tendon).items():
+    for k, v in tendon_params_summary(fitted.plant.tendon).items():
         console.print(f"  {k} = {v:.4g}")
     console.print(f"wrote profile {out}")
     maybe_write_json(json_path, rows)
@@ -213,10 +172,10 @@ def loop_cmd(
     ] = None,
 ) -> None:
     """Save hysteresis-loop plots (desired against actual), one per bend."""
-    from endoservo.plots.loops import plot_open_loop
+    from endoservo.jobs import loop_plot_name, run_plant_loops
 
     # every check, and every recording, before the first plot
-    bends = _check_bends(bend_deg or PAPER_BENDS_DEG)
+    bends = _check_bends(bend_deg or list(PAPER_BENDS_DEG))
     names = [loop_plot_name(b) for b in bends]
     if len(set(names)) != len(names):
         raise EndoservoError(
@@ -232,14 +191,6 @@ def loop_cmd(
         [(f"the plot {name} in --out", out / name) for name in names],
     )
     prof = load_profile(profile)
-    recs: list[Recording | None] = [None] * len(bends)
-    if recording:
-        recs = [load_recording(p) for p in recording]
+    recs = [load_recording(p) for p in recording] if recording else None
     ensure_output_dir(out)
-    for bend, rec in zip(bends, recs, strict=True):
-        run = run_open_loop(prof.plant, bend)
-        sim_rec = None
-        if rec is not None:
-            sim_rec = evaluate_physics(prof.plant, [rec], [bend])[0].simulated_deg
-        path = plot_open_loop(run, out / loop_plot_name(bend), prof.name, rec, sim_rec)
-        console.print(f"wrote {path}")
+    run_plant_loops(prof, bends, out, recs, console=console)

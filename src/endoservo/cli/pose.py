@@ -7,11 +7,9 @@ import time
 from pathlib import Path
 from typing import Annotated
 
-import numpy as np
 import typer
 
-from endoservo.errors import EndoservoError
-from endoservo.io import ensure_output_dir, read_bytes
+from endoservo.io import ensure_output_dir
 from endoservo.jobs import load_estimator
 from endoservo.scene import BUILTIN_BACKGROUNDS
 
@@ -64,42 +62,6 @@ def dataset_build(preset: PresetOpt = "default") -> None:
     )
 
 
-#: Smallest side (px) of an image given to ``estimate``: the segmentation's filters are
-#: sized for a whole endoscope frame, and a 1x1 image gave an answer.
-MIN_IMAGE_PX = 64
-
-
-def read_image(path: Path) -> np.ndarray:
-    """Read an RGB image file, with a clear error for anything else."""
-    import cv2
-
-    if path.is_dir():
-        raise EndoservoError(f"image {str(path)!r} is a directory; expected an image file")
-    if not path.is_file():
-        raise EndoservoError(f"image {str(path)!r} does not exist")
-    data = np.frombuffer(read_bytes(path), dtype=np.uint8)
-    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
-    if img is None:
-        raise EndoservoError(f"image {str(path)!r} is not a readable image file")
-    if img.size == 0:
-        raise EndoservoError(f"image {str(path)!r} is empty")
-    channels = 1 if img.ndim == 2 else img.shape[2]
-    if channels not in (3, 4):
-        raise EndoservoError(
-            f"image {str(path)!r} has {channels} channel(s); valid: a colour image with 3 "
-            "channels, or 4 (the alpha channel is ignored). The segmentation's colour cue "
-            "needs colour, so a grey image cannot be estimated"
-        )
-    if img.dtype != np.uint8:
-        raise EndoservoError(f"image {str(path)!r} has dtype {img.dtype}; valid: 8-bit")
-    if min(img.shape[:2]) < MIN_IMAGE_PX:
-        raise EndoservoError(
-            f"image {str(path)!r} is {img.shape[1]}x{img.shape[0]} px; valid: at least "
-            f"{MIN_IMAGE_PX} px on each side (a whole endoscope frame, e.g. 640x480)"
-        )
-    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB if channels == 3 else cv2.COLOR_BGRA2RGB)
-
-
 def estimate(
     images: Annotated[list[Path], typer.Argument(help="Endoscope frames (colour images).")],
     model: ModelOpt = None,
@@ -108,8 +70,10 @@ def estimate(
     json_path: JsonOpt = None,
 ) -> None:
     """Estimate θ1, θ2 from each image: prints the angles, the confidence and the time."""
+    from endoservo.vision import read_frame
+
     refuse_overwriting_inputs(file_inputs("image", images), [("--json", json_path)])
-    frames = [read_image(p) for p in images]
+    frames = [read_frame(p) for p in images]
     est, _ = load_estimator(model, preset, subgrid, console=console)
     rows = []
     for path, frame in zip(images, frames, strict=True):

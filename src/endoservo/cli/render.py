@@ -8,11 +8,11 @@ from typing import Annotated
 import typer
 
 from endoservo.errors import EndoservoError, check_choice, check_finite, check_int
+from endoservo.io import check_image_suffix, write_image_atomic
 
 from ._common import background_inputs, check_output_file, console, refuse_overwriting_inputs
 
 CAMERAS = ("cad", "endoscope")
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 DEFAULT_CAD_SIZE = "100x100"
 
 
@@ -28,28 +28,9 @@ def parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def _check_out(path: Path, option: str) -> str:
+def _check_out(path: Path, option: str) -> None:
     check_output_file(path, option)
-    suffix = path.suffix.lower()
-    if suffix not in IMAGE_SUFFIXES:
-        raise EndoservoError(
-            f"{option}={str(path)!r} has an unsupported image type {suffix or '(none)'!r}; "
-            f"valid: {', '.join(IMAGE_SUFFIXES)}"
-        )
-    return suffix
-
-
-def _write_image(path: Path, image, suffix: str) -> None:
-    """Encode (RGB -> BGR for colour) and write atomically."""
-    import cv2
-
-    from endoservo.io import write_bytes_atomic
-
-    data = cv2.cvtColor(image, cv2.COLOR_RGB2BGR) if image.ndim == 3 else image
-    ok, buf = cv2.imencode(suffix, data)
-    if not ok:
-        raise EndoservoError(f"could not encode the image as {suffix} for {str(path)!r}")
-    write_bytes_atomic(path, buf.tobytes())
+    check_image_suffix(path, option)
 
 
 def render(
@@ -104,7 +85,7 @@ def render(
     check_finite("--theta1-vel", theta1_vel)
     check_finite("--theta2-vel", theta2_vel)
     check_int("--frame-index", frame_index, 0)
-    out_suffix = _check_out(out, "--out")
+    _check_out(out, "--out")
     if mask_out is not None:
         _check_out(mask_out, "--mask-out")
     inputs = background_inputs([background]) if camera == "endoscope" else []
@@ -118,7 +99,7 @@ def render(
             silhouette = cad.render(theta1, theta2, size=wh)
         finally:
             cad.close()
-        _write_image(out, silhouette.astype("uint8") * 255, out_suffix)
+        write_image_atomic(out, silhouette.astype("uint8") * 255)
         console.print(
             f"wrote {out} (CAD silhouette {wh[0]}x{wh[1]}, theta=({theta1:g}, {theta2:g}) deg)"
         )
@@ -134,12 +115,12 @@ def render(
         frame = endo.render(theta1, theta2, theta1_vel, theta2_vel, frame_index=frame_index)
     finally:
         endo.close()
-    _write_image(out, frame.image, out_suffix)
+    write_image_atomic(out, frame.image)
     h, w = frame.image.shape[:2]
     console.print(
         f"wrote {out} (endoscope {w}x{h}, background {background!r}, seed {seed}, "
         f"theta=({theta1:g}, {theta2:g}) deg)"
     )
     if mask_out is not None:
-        _write_image(mask_out, frame.mask.astype("uint8") * 255, mask_out.suffix.lower())
+        write_image_atomic(mask_out, frame.mask.astype("uint8") * 255)
         console.print(f"wrote {mask_out} (ground-truth mask)")

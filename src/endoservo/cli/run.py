@@ -35,7 +35,9 @@ def run(
     check_choice("--preset", preset, PRESET_NAMES)
     jobs_from_env()  # a bad $ENDOSERVO_JOBS fails now, not after the model is loaded
     prof = load_profile(profile)
-    base = checked_loop_config(loop_config_path, prof.plant.n_joints, prof.plant.dt_s)
+    base = checked_loop_config(
+        loop_config_path, prof.plant.n_joints, prof.plant.dt_s, name="--loop-config"
+    )
     # after the input checks: a refused command leaves no --out directory behind
     target = check_run_out(out)  # a link's target: the directory that is replaced
     results = run_main_job(preset, prof, base, out, target, console=console)

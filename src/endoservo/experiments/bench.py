@@ -174,8 +174,12 @@ def run_loop_benchmark(
     }
 
 
-def run_plant_benchmark(config: PlantConfig | None = None, repeats: int = 30) -> dict[str, float]:
+def run_plant_benchmark(config: PlantConfig | None = None, repeats: int = 200) -> dict[str, float]:
     """Time each simulated second of the reference sine (10 s from rest), repeated.
+
+    ``repeats`` is the number of simulated seconds timed, rounded down to whole runs (at
+    least one); ``samples`` in the result says how many were. A p99 needs about 100 of
+    them to mean more than the maximum.
 
     ``simulate`` (the whole-trajectory kernel, which the closed loop runs between
     measurements) is timed second by second over continuous runs from rest, so the
@@ -214,6 +218,7 @@ def run_plant_benchmark(config: PlantConfig | None = None, repeats: int = 30) ->
         "ms_per_sim_second": med,
         "sim_seconds_per_wall_second": 1e3 / med,
         "ms_per_sim_second_p99": float(np.percentile(sim_ms, 99)),
+        "samples": len(sim_ms),
         "step_api_ms_per_sim_second": float(np.median(step_ms)),
         "mean_solver_iterations": stats["mean_iterations"],
         "fallback_fraction": stats["fallbacks"] / max(stats["steps"], 1.0),

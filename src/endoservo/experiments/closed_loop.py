@@ -350,10 +350,12 @@ def identify_feedforward(
 LOOP_JOINTS = 2
 
 
-def checked_loop_config(path: str | Path | None, n_joints: int, dt_s: float) -> ClosedLoopConfig:
-    """The closed-loop settings of the file ``path`` (``--loop-config``; the defaults
-    without one), checked against the plant's ``n_joints`` and time step ``dt_s`` (s)
-    before any work.
+def checked_loop_config(
+    path: str | Path | None, n_joints: int, dt_s: float, *, name: str = "loop_config"
+) -> ClosedLoopConfig:
+    """The closed-loop settings of the file ``path`` (the defaults without one), checked
+    against the plant's ``n_joints`` and time step ``dt_s`` (s) before any work. An error
+    names the file as the parameter ``name`` (the commands pass ``--loop-config``).
 
     The command, not the file, chooses the compensator, the seed and ``observe_vision``:
     they are reset to their defaults here, so a file copied from a run's ``config.json``
@@ -377,7 +379,7 @@ def checked_loop_config(path: str | Path | None, n_joints: int, dt_s: float) -> 
     try:
         config.check_plant(n_joints, dt_s)
     except EndoservoError as exc:
-        where = f"--loop-config={path}" if path is not None else "the default loop config"
+        where = f"{name}={path}" if path is not None else "the default loop config"
         raise EndoservoError(f"{where}: {exc}") from None
     return config
 

@@ -38,6 +38,7 @@ from endoservo.experiments.pose_eval import (
     MAX_SEGMENTATION_STEP_DEG,
     MIN_DURATION_S,
 )
+from endoservo.experiments.trajectories import PAPER_BENDS_DEG
 from endoservo.io import ensure_output_dir, replace_dir, staging_dir
 
 PRESET_NAMES = ("quick", "default", "paper")
@@ -46,13 +47,8 @@ PRESET_NAMES = ("quick", "default", "paper")
 #: and the background the endoscope films.
 LOOP: dict[str, dict[str, Any]] = {
     "quick": {"bends": (0.0, 180.0), "trials": 1, "periods": 2, "background": "colon"},
-    "default": {
-        "bends": (0.0, 90.0, 180.0, 270.0),
-        "trials": 2,
-        "periods": 7,
-        "background": "colon",
-    },
-    "paper": {"bends": (0.0, 90.0, 180.0, 270.0), "trials": 7, "periods": 7, "background": "colon"},
+    "default": {"bends": PAPER_BENDS_DEG, "trials": 2, "periods": 7, "background": "colon"},
+    "paper": {"bends": PAPER_BENDS_DEG, "trials": 7, "periods": 7, "background": "colon"},
 }
 
 

@@ -22,6 +22,8 @@ REFERENCE_FREQUENCY_HZ = 0.2
 #: Joint ranges of the paper's database and experiments (deg).
 THETA1_RANGE_DEG = (-5.0, 50.0)
 THETA2_RANGE_DEG = (-50.0, 50.0)
+#: The extra sheath bends of the paper's four configurations (Fig. 6(b), Table II), deg.
+PAPER_BENDS_DEG = (0.0, 90.0, 180.0, 270.0)
 
 
 @dataclass(frozen=True, kw_only=True)

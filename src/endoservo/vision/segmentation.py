@@ -47,6 +47,7 @@ only on a malformed array.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Literal
 
 import cv2
@@ -60,11 +61,13 @@ from endoservo.errors import (
     check_range,
     plain_numbers,
 )
+from endoservo.io import read_bytes
 
 __all__ = [
     "SegmentationConfig",
     "SegmentationStages",
     "iou",
+    "read_frame",
     "segment",
     "segment_stages",
 ]
@@ -584,3 +587,51 @@ def iou(mask_a: np.ndarray, mask_b: np.ndarray) -> float:
     if union == 0:
         return 1.0
     return int(np.count_nonzero(mask_a & mask_b)) / union
+
+
+#: Smallest side (px) of a frame :func:`read_frame` accepts: the segmentation's filters
+#: are sized for a whole endoscope frame, and a 1x1 image gave an answer.
+MIN_FRAME_PX = 64
+
+
+def read_frame(path: str | Path) -> np.ndarray:
+    """Read an endoscope frame from an image file, as :func:`segment` (and the
+    estimator) takes it: uint8 RGB (H, W, 3).
+
+    Parameters
+    ----------
+    path
+        A colour image file OpenCV can decode (PNG, JPEG, ...): 3 channels, or 4 (the
+        alpha channel is dropped), 8-bit, at least :data:`MIN_FRAME_PX` on each side.
+
+    Raises
+    ------
+    EndoservoError
+        Naming the file and what is valid, for anything else.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise EndoservoError(f"image {str(path)!r} is a directory; expected an image file")
+    if not path.is_file():
+        raise EndoservoError(f"image {str(path)!r} does not exist")
+    data = np.frombuffer(read_bytes(path), dtype=np.uint8)
+    img = cv2.imdecode(data, cv2.IMREAD_UNCHANGED) if data.size else None
+    if img is None:
+        raise EndoservoError(f"image {str(path)!r} is not a readable image file")
+    if img.size == 0:
+        raise EndoservoError(f"image {str(path)!r} is empty")
+    channels = 1 if img.ndim == 2 else img.shape[2]
+    if channels not in (3, 4):
+        raise EndoservoError(
+            f"image {str(path)!r} has {channels} channel(s); valid: a colour image with 3 "
+            "channels, or 4 (the alpha channel is ignored). The segmentation's colour cue "
+            "needs colour, so a grey image cannot be estimated"
+        )
+    if img.dtype != np.uint8:
+        raise EndoservoError(f"image {str(path)!r} has dtype {img.dtype}; valid: 8-bit")
+    if min(img.shape[:2]) < MIN_FRAME_PX:
+        raise EndoservoError(
+            f"image {str(path)!r} is {img.shape[1]}x{img.shape[0]} px; valid: at least "
+            f"{MIN_FRAME_PX} px on each side (a whole endoscope frame, e.g. 640x480)"
+        )
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB if channels == 3 else cv2.COLOR_BGRA2RGB)
