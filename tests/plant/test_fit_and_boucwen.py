@@ -1,6 +1,7 @@
 """Identification recovers known parameters; Bouc–Wen against its small-signal closed form."""
 
 import dataclasses
+import itertools
 import warnings
 
 import numpy as np
@@ -193,6 +194,26 @@ def test_bouc_wen_with_cancelling_beta_and_gamma_takes_few_pieces_and_stays_accu
     _, h_fine = bouc_wen_response(fine, p)
     assert np.isfinite(h).all()
     np.testing.assert_allclose(h, h_fine[::8], atol=1e-3)
+
+
+@pytest.mark.parametrize(
+    "params",
+    [dict(a=0.1, beta=10.0, gamma=10.0, n=1.0), dict(a=0.5, beta=5.0, gamma=5.0, n=0.5)],
+)
+def test_bouc_wen_piece_that_passes_zero_is_bounded_for_the_far_direction(params):
+    # β = γ (fit_bouc_wen's second start): unloading is mild (γ − β = 0), loading stiff
+    # (β + γ) and h* tiny. A piece sized for unloading passed h = 0 and ended loading far
+    # beyond h*, unclamped: the first jump ended at h ≈ 0, later ones at the wrong sign.
+    p = BoucWenParams(**params)
+    h_sat = (p.a / (p.beta + p.gamma)) ** (1 / p.n)
+    corners = [0.0, 20.0, 0.0, -20.0, 0.0, 20.0]
+    _, h_jump = bouc_wen_response(np.array(corners[1:]), p)
+    ramp = np.concatenate([np.linspace(a, b, 2001)[1:] for a, b in itertools.pairwise(corners)])
+    _, h_ramp = bouc_wen_response(ramp, p)
+    expected = h_sat * np.array([1.0, -1.0, -1.0, 1.0, 1.0])  # saturated at each corner
+    np.testing.assert_allclose(h_ramp[1999::2000], expected, rtol=1e-9)
+    np.testing.assert_allclose(h_jump, expected, rtol=1e-9)
+    assert np.all(np.abs(h_ramp) <= h_sat * (1 + 1e-12))
 
 
 def test_bouc_wen_plant_protocol_and_step_equals_simulate():

@@ -18,9 +18,10 @@ local rate |β·s + γ|·n·|h|^(n−1), with s = sign(dθ_d·h) the direction, 
 just after a reversal from saturation (unloading, |γ − β|), where a plain explicit step of
 a few degrees overshoots and diverges. So a piece is kept below :data:`MAX_STIFF_STEP` /
 rate in θ_d and :data:`MAX_H_STEP` in h (at a bound on the slope). Both use the
-direction's own coefficient: a bound for both directions, (|β| + |γ|), made the pieces
-of a model with β ≈ −γ (a fit's wandering) thousands of times too short while loading,
-so that one fit ran for hours. While loading h is
+direction's own coefficient, except for a piece that may pass h = 0 and end in the other
+direction, which is bounded by both (|β| + |γ|): that bound for every piece made the
+pieces of a model with β ≈ −γ (a fit's wandering) thousands of times too short while
+loading, so that one fit ran for hours. While loading h is
 held at the saturation h* = (A/(β + γ))^(1/n), which the exact solution approaches and
 never crosses. A model that does not saturate may diverge; its h is then inf or NaN.
 """
@@ -76,6 +77,21 @@ def _slope(h: float, d: float, a: float, beta: float, gamma: float, n: float) ->
 
 
 @njit(cache=True)
+def _piece(left: float, ah: float, a: float, c: float, n: float) -> float:
+    """The longest piece (deg of θ_d, at most ``left``) from |h| = ``ah`` that keeps the
+    local rate c·n·|h|^(n−1) × piece below :data:`MAX_STIFF_STEP` and the change of h,
+    bounded by (|A| + c·|h|^n) × piece, below :data:`MAX_H_STEP`·max(|h|, 1)."""
+    piece = left
+    rate = c * n * ah ** (n - 1.0) if ah > 0.0 else 0.0  # |∂(dh/dθ_d)/∂h|
+    if rate * piece > MAX_STIFF_STEP:
+        piece = MAX_STIFF_STEP / rate
+    slope = abs(a) + c * ah**n  # bounds |dh/dθ_d| in this direction
+    if slope * piece > MAX_H_STEP * max(ah, 1.0):
+        piece = MAX_H_STEP * max(ah, 1.0) / slope
+    return piece
+
+
+@njit(cache=True)
 def _integrate(
     theta_d: np.ndarray, h0: float, theta0: float, p: np.ndarray, out_h: np.ndarray
 ) -> int:
@@ -101,15 +117,12 @@ def _integrate(
                 if loading and ah >= h_sat * (1.0 - 1e-12):
                     h = h_sat if h > 0.0 else -h_sat  # saturated for the rest of the sub-step
                     break
-                piece = abs(left)
                 # this direction's coefficient: β + γ loading, γ − β unloading, γ at h = 0
                 c = (beta if loading else (-beta if left * h < 0.0 else 0.0)) + gamma
-                rate = abs(c) * n * ah ** (n - 1.0) if ah > 0.0 else 0.0  # |∂(dh/dθ)/∂h|
-                if rate * piece > MAX_STIFF_STEP:
-                    piece = MAX_STIFF_STEP / rate
-                slope = abs(a) + abs(c) * ah**n  # bounds |dh/dθ_d| in this direction
-                if slope * piece > MAX_H_STEP * max(ah, 1.0):
-                    piece = MAX_H_STEP * max(ah, 1.0) / slope
+                piece = _piece(abs(left), ah, a, abs(c), n)
+                if not loading and (abs(a) + abs(c) * ah**n) * piece >= ah:
+                    # it may pass h = 0 and end loading: bound it by both directions
+                    piece = _piece(abs(left), ah, a, abs(beta) + abs(gamma), n)
                 d = left if piece >= abs(left) else (piece if left > 0.0 else -piece)
                 if left - d == left:
                     h = np.nan  # the step no longer moves θ_d: diverged
@@ -118,7 +131,7 @@ def _integrate(
                 k1 = _slope(h, d, a, beta, gamma, n)
                 k2 = _slope(h + k1 * d, d, a, beta, gamma, n)
                 h += 0.5 * (k1 + k2) * d
-                if loading and abs(h) > h_sat:
+                if d * h > 0.0 and abs(h) > h_sat:  # ended loading (maybe after h = 0)
                     h = h_sat if h > 0.0 else -h_sat
                 left -= d
                 pieces += 1
