@@ -255,3 +255,34 @@ def test_the_umask_is_read_without_being_set(monkeypatch) -> None:
     finally:
         monkeypatch.undo()
         os.umask(old)
+
+
+def test_write_image_atomic_stores_rgb_as_image_files_do(tmp_path) -> None:
+    import cv2
+
+    from endoservo.io import write_image_atomic
+
+    rgb = np.zeros((8, 12, 3), np.uint8)
+    rgb[..., 0] = 200  # pure red
+    path = write_image_atomic(tmp_path / "red.PNG", rgb)  # the suffix in any case
+    assert path == tmp_path / "red.PNG"
+    stored = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)  # OpenCV reads BGR
+    assert (
+        stored.shape == (8, 12, 3) and (stored[..., 2] == 200).all() and not stored[..., :2].any()
+    )
+    grey = np.arange(96, dtype=np.uint8).reshape(8, 12)
+    assert np.array_equal(cv2.imread(str(write_image_atomic(tmp_path / "g.png", grey)), 0), grey)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["g.png", "red.PNG"]  # no temporaries
+
+
+def test_image_suffixes_are_checked_by_name() -> None:
+    from endoservo.io import IMAGE_SUFFIXES, check_image_suffix, write_image_atomic
+
+    assert check_image_suffix("a/b.JPeg", "--out") == ".jpeg" and ".jpeg" in IMAGE_SUFFIXES
+    with pytest.raises(
+        EndoservoError,
+        match=r"^--out='x.gif' has an unsupported image type '.gif'; valid: .png, .jpg",
+    ):
+        check_image_suffix("x.gif", "--out")
+    with pytest.raises(EndoservoError, match=r"^path='x' has an unsupported image type '\(none\)'"):
+        write_image_atomic("x", np.zeros((4, 4), np.uint8))

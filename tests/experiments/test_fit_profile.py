@@ -58,5 +58,12 @@ def test_the_profile_records_every_fit_under_its_recording(tmp_path):
 
 def test_recordings_that_share_a_file_name_are_refused(tmp_path):
     recs = [_recording(tmp_path / d, "bend.csv", 0.8) for d in ("a", "b")]
+
+    def simulated(n: int, best: float) -> None:
+        raise AssertionError("refused only after simulating")
+
     with pytest.raises(EndoservoError, match=r"share the file name\(s\) \['bend.csv'\]"):
-        fit_profile(recs, [0.0, 90.0], load_profile("paper").plant, name="x")
+        fit_profile(
+            recs, [0.0, 90.0], load_profile("paper").plant, name="x", global_samples=0,
+            local_starts=1, max_evaluations=1, progress=simulated,
+        )  # fmt: skip

@@ -9,7 +9,12 @@ import typer
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from endoservo.errors import EndoservoError, check_int
-from endoservo.experiments.plant_sweep import fit_profile, recording_row, sweep
+from endoservo.experiments.plant_sweep import (
+    check_distinct_names,
+    fit_profile,
+    recording_row,
+    sweep,
+)
 from endoservo.experiments.trajectories import PAPER_BENDS_DEG
 from endoservo.io import ensure_output_dir
 from endoservo.plant.config import check_sheath_bend_deg
@@ -122,6 +127,7 @@ def fit_cmd(
     check_int("--local-starts", local_starts, 1, MAX_LOCAL_STARTS)
     check_int("--max-evaluations", max_evaluations, 1, MAX_EVALUATIONS)
     recs, bends = _load_all(recordings, bend_deg)
+    check_distinct_names(recs)  # before the base profile, as fit_profile would after it
     base = load_profile(profile)
     with Progress(TextColumn("[bold]fitting[/]"), BarColumn(), TextColumn("{task.completed} sims"),
                   TextColumn("best RMSE {task.fields[best]:.2f}°"), TimeElapsedColumn(),

@@ -103,6 +103,18 @@ def recording_row(
     }
 
 
+def check_distinct_names(recordings: Sequence[Recording]) -> None:
+    """Refuse recordings that share a file name: the names key a fitted profile's
+    per-recording entries (:func:`fit_profile`)."""
+    names = [r.name for r in recordings]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:
+        raise EndoservoError(
+            f"recordings share the file name(s) {twice}, which key the fitted profile's "
+            "per-recording entries; valid: recordings with distinct file names"
+        )
+
+
 def fit_profile(
     recordings: Sequence[Recording],
     bends_deg: Sequence[float],
@@ -139,13 +151,8 @@ def fit_profile(
         The profile, and the rows: the physics model's per recording, then (with
         ``bouc_wen``) Bouc–Wen's.
     """
+    check_distinct_names(recordings)
     names = [r.name for r in recordings]
-    twice = sorted({n for n in names if names.count(n) > 1})
-    if twice:
-        raise EndoservoError(
-            f"recordings share the file name(s) {twice}, which key the fitted profile's "
-            "per-recording entries; valid: recordings with distinct file names"
-        )
     result = fit_physics(
         recordings, bends_deg, base, global_samples=global_samples, local_starts=local_starts,
         max_evaluations=max_evaluations, progress=progress,
