@@ -21,7 +21,13 @@ from pathlib import Path
 import numpy as np
 
 from endoservo.errors import EndoservoError
-from endoservo.io import ensure_output_dir, staging_dir, temp_prefix, write_text_atomic
+from endoservo.io import (
+    ensure_output_dir,
+    replace_dir,
+    staging_dir,
+    temp_prefix,
+    write_text_atomic,
+)
 
 
 def source_hash() -> str:
@@ -162,10 +168,14 @@ def publish(work: Path, cached: Path) -> None:
     """Rename the finished run ``work`` to its cache directory ``cached``.
 
     An identical run that finished first has already published the same results; then
-    ``work`` is discarded. A leftover without ``results.json`` is replaced.
+    ``work`` is discarded. A leftover without ``results.json`` (a run killed while it
+    published) is replaced whole by :func:`~endoservo.io.replace_dir`, under its lock:
+    it used to be deleted in place, so that a second identical run that had seen the same
+    leftover could delete the first one's run file by file, just after it was published.
     """
     if cached.exists() and not (cached / "results.json").is_file():
-        shutil.rmtree(cached, ignore_errors=True)
+        replace_dir(work, cached)
+        return
     try:
         os.rename(work, cached)
     except OSError:
