@@ -38,10 +38,18 @@ def test_shapes_and_labels(built: tuple[Path, dbmod.Database]) -> None:
     assert set(db.xb_background.tolist()) == {0}
     nominal = np.array([(a, b) for a in g1 for b in g2])
     np.testing.assert_allclose(db.xr_labels, nominal)
-    # X^b labels are the encoder reading of the true (grid) angle: multiples of 0.9 deg
-    np.testing.assert_allclose(db.xb_labels, EncoderConfig().quantise_deg(nominal))
+    # X^b labels are the encoder reading of the true angle, the count nearest the grid
+    # angle (multiples of 0.9 deg), and snap back to the grid angle for pairing
+    enc = EncoderConfig()
+    np.testing.assert_allclose(db.xb_labels, enc.quantise_deg(nominal))
+    np.testing.assert_allclose(enc.quantise_deg(db.xb_true_deg), db.xb_labels)
     assert not np.allclose(db.xb_labels, nominal)
     np.testing.assert_allclose(db.xb_grid_labels, nominal)
+    # the true poses scatter uniformly inside that count: within half a count of the
+    # reading, and spread over it (a uniform draw of 2 x 66 has a spread near 1 count)
+    off = db.xb_true_deg - db.xb_labels
+    assert np.abs(off).max() <= enc.resolution_deg / 2 + 1e-9
+    assert off.std() > 0.2 * enc.resolution_deg and np.ptp(off) > 0.8 * enc.resolution_deg
     # masks are non-trivial: the instrument is visible in most renders / frames
     assert (db.xr.reshape(m, -1).any(axis=1)).mean() > 0.9
     assert (db.xb.reshape(m, -1).any(axis=1)).mean() > 0.5
@@ -49,6 +57,26 @@ def test_shapes_and_labels(built: tuple[Path, dbmod.Database]) -> None:
 
 def _centroid_col(mask: np.ndarray) -> float:
     return float(np.nonzero(mask)[1].mean())
+
+
+def test_pose_scatter_is_seeded_per_background_and_can_be_turned_off() -> None:
+    """The X^b poses: the same seed and background give the same scatter, another seed or
+    background another; ``"none"`` puts every frame on its grid angle."""
+    enc = EncoderConfig()
+    grid = np.array([(a, b) for a in CFG.theta1_grid for b in CFG.theta2_grid])
+    poses = dbmod._xb_poses(CFG, enc, 0)
+    np.testing.assert_array_equal(poses, dbmod._xb_poses(CFG, enc, 0))
+    assert np.abs(poses - dbmod._xb_poses(CFG, enc, 1)).max() > 0.1
+    other_seed = DatabaseConfig(step_deg=10.0, backgrounds=("colon",), image_size=32, seed=1)
+    assert np.abs(poses - dbmod._xb_poses(other_seed, enc, 0)).max() > 0.1
+    # at most one count (0.9 deg) off the grid angle, and not on it
+    assert np.abs(poses - grid).max() <= enc.resolution_deg + 1e-9
+    assert np.abs(poses - grid).min() > 0.0
+    exact = DatabaseConfig(step_deg=10.0, backgrounds=("colon",), image_size=32,
+                           pose_scatter="none")  # fmt: skip
+    assert exact.config_hash() != CFG.config_hash()
+    np.testing.assert_array_equal(dbmod._xb_poses(exact, enc, 0), grid)
+    np.testing.assert_array_equal(dbmod._xb_poses(CFG, EncoderConfig(counts_per_rev=0), 0), grid)
 
 
 def test_rows_are_the_renders_of_their_labels(built: tuple[Path, dbmod.Database]) -> None:
@@ -64,6 +92,20 @@ def test_rows_are_the_renders_of_their_labels(built: tuple[Path, dbmod.Database]
             np.testing.assert_array_equal(db.xr[i], want, err_msg=str(db.xr_labels[i]))
     finally:
         cad.close()
+    # each X^b row is the segmented endoscope frame of its own true (scattered) pose
+    from endoservo.scene import EndoscopeRenderer
+    from endoservo.vision import segment
+
+    m = db.xr.shape[0]
+    endo = EndoscopeRenderer(CFG.scene, background="colon", seed=CFG.seed,
+                             background_seed=CFG.seed)  # fmt: skip
+    try:
+        for i in (3, m - 2):
+            frame = endo.render(*db.xb_true_deg[i], frame_index=i)
+            want = segment(frame.image, CFG.segmentation, output_shape=(32, 32))
+            np.testing.assert_array_equal(db.xb[i], want, err_msg=str(db.xb_true_deg[i]))
+    finally:
+        endo.close()
     for masks, labels in ((db.xr, db.xr_labels), (db.xb, db.xb_grid_labels)):
         rows = [int(np.flatnonzero((labels[:, 0] == 25.0) & (labels[:, 1] == t2))[0])
                 for t2 in (-40.0, 0.0, 40.0)]  # fmt: skip
@@ -115,7 +157,7 @@ def test_a_build_finished_meanwhile_by_another_process_is_kept(
 
     def arrays(fill: bool) -> dict[str, np.ndarray]:
         masks = np.full((m, 8, 8), fill)
-        return {"xb": masks, "xb_labels": grid, "xb_bg": np.zeros(m, np.int64),
+        return {"xb": masks, "xb_labels": grid, "xb_true": grid, "xb_bg": np.zeros(m, np.int64),
                 "xr": masks.copy(), "xr_labels": grid}  # fmt: skip
 
     theirs: dict[str, object] = {}
@@ -214,7 +256,9 @@ def _unrendered(cfg: DatabaseConfig) -> dbmod.Database:
     n, s = len(xr_labels), cfg.image_size
     blank = np.zeros((n, s, s), bool)
     xb_labels = EncoderConfig().quantise_deg(xr_labels)
-    return dbmod.Database(blank, xb_labels, np.zeros(n, np.int64), blank.copy(), xr_labels, cfg)
+    return dbmod.Database(
+        blank, xb_labels, xr_labels, np.zeros(n, np.int64), blank.copy(), xr_labels, cfg
+    )
 
 
 def test_the_paper_splits_hold_both_their_ends_on_the_1_degree_grid() -> None:
@@ -245,6 +289,7 @@ def test_a_grid_theta1_in_no_split_is_refused() -> None:
         ({"backgrounds": ()}, "backgrounds"),
         ({"backgrounds": ("mars",)}, "unknown"),
         ({"image_size": 2}, "image_size"),
+        ({"pose_scatter": "gaussian"}, r"pose_scatter='gaussian' is unknown; valid: encoder"),
     ],
 )
 def test_config_rejects_bad_values(kwargs: dict[str, object], match: str) -> None:

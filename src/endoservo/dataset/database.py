@@ -8,7 +8,11 @@ X^b
     background, segmented with :func:`~endoservo.vision.segment` down to S x S, and
     labelled with the *encoder reading* of the true angle
     (:meth:`~endoservo.plant.config.EncoderConfig.quantise_deg`, 0.9 deg), as on the
-    real bench.
+    real bench. The bench is servoed on its encoder to the count nearest each grid
+    angle, and the joint comes to rest anywhere inside that count, so each frame shows
+    a true pose drawn uniformly (seeded) within the count: up to 0.9 deg from its grid
+    angle (``DatabaseConfig.pose_scatter="encoder-count"``). Its true angle is kept
+    (:attr:`Database.xb_true_deg`) for the metrics, which use the true angle.
 
 Because the encoder reading (a multiple of 0.9 deg) is generally not a grid angle, the
 pairing of Table I compares the grid angle *nearest to the encoder reading*
@@ -22,7 +26,8 @@ On-disk layout
 ``xb.safetensors``
     ``masks`` uint8 (N, ceil(S*S/8)): each mask flattened row-major and bit-packed with
     ``numpy.packbits``; ``labels`` float64 (N, 2) encoder readings (theta1, theta2) in
-    deg; ``background`` int64 (N,) index into ``config.backgrounds``.
+    deg; ``true_deg`` float64 (N, 2) the true angles the frames show, deg;
+    ``background`` int64 (N,) index into ``config.backgrounds``.
 ``xr.safetensors``
     ``masks`` uint8 (M, ceil(S*S/8)) packed likewise; ``labels`` float64 (M, 2) nominal
     angles in deg.
@@ -46,7 +51,7 @@ import shutil
 import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import numpy as np
 from safetensors import SafetensorError
@@ -63,6 +68,7 @@ from endoservo.vision import SegmentationConfig, segment
 __all__ = [
     "DATABASE_FORMAT",
     "PAPER_THETA1_SPLITS",
+    "POSE_SCATTERS",
     "Database",
     "DatabaseConfig",
     "PairSet",
@@ -75,13 +81,17 @@ __all__ = [
 DATABASE_FORMAT = "endoservo.database"
 #: Bumped whenever the rendered frames change, so cached databases (and the models
 #: trained on them, whose key holds the database's) are rebuilt. 2: shot noise follows
-#: the exposed (vignetted) signal.
-_FORMAT_VERSION = 2
+#: the exposed (vignetted) signal. 3: X^b poses scatter within their encoder count, and
+#: ``xb.safetensors`` holds their true angles.
+_FORMAT_VERSION = 3
 _INDEX = "index.json"
 _XB = "xb.safetensors"
 _XR = "xr.safetensors"
 PAPER_THETA1_SPLITS: tuple[tuple[float, float], ...] = ((-5.0, 10.0), (11.0, 30.0), (31.0, 50.0))
 _EPS = 1e-9
+PoseScatter = Literal["encoder-count", "none"]
+#: The valid values of :attr:`DatabaseConfig.pose_scatter`.
+POSE_SCATTERS: tuple[str, ...] = get_args(PoseScatter)
 
 
 def grid_values(low: float, high: float, step: float) -> np.ndarray:
@@ -116,7 +126,13 @@ class DatabaseConfig:
     image_size
         Side S of the stored square masks, pixels (the paper: 100).
     seed
-        Seed of the endoscope renderer (noise, mismatch, background texture).
+        Seed of the endoscope renderer (noise, mismatch, background texture) and of the
+        pose scatter.
+    pose_scatter
+        Where X^b's true poses lie. ``"encoder-count"`` (default), as on the bench: the
+        joint rests anywhere, uniformly, inside the encoder count nearest its grid angle,
+        so a frame is up to one count (0.9 deg) off its grid label. ``"none"``: exactly
+        on the grid (the encoder labels then carry no error after snapping back).
     segmentation
         Segmentation parameters used to turn endoscope frames into X^b masks.
     scene
@@ -129,6 +145,7 @@ class DatabaseConfig:
     backgrounds: tuple[str | Path, ...] = ("colon", "stomach", "larynx")
     image_size: int = 100
     seed: int = 0
+    pose_scatter: PoseScatter = "encoder-count"
     segmentation: SegmentationConfig = field(default_factory=SegmentationConfig)
     scene: SceneConfig = field(default_factory=SceneConfig)
 
@@ -158,6 +175,10 @@ class DatabaseConfig:
         object.__setattr__(self, "backgrounds", tuple(bgs))
         check_int("image_size", self.image_size, 8, 1024)
         check_int("seed", self.seed, 0, 2**31 - 1)
+        if self.pose_scatter not in POSE_SCATTERS:
+            raise EndoservoError(
+                f"pose_scatter={self.pose_scatter!r} is unknown; valid: {', '.join(POSE_SCATTERS)}"
+            )
         if not isinstance(self.segmentation, SegmentationConfig):
             raise EndoservoError(f"segmentation={self.segmentation!r} is not a SegmentationConfig")
         if not isinstance(self.scene, SceneConfig):
@@ -219,6 +240,8 @@ class Database:
         (N, S, S) bool segmented endoscope masks.
     xb_labels
         (N, 2) float64 encoder readings (theta1, theta2) of the true angles, deg.
+    xb_true_deg
+        (N, 2) float64 true angles (theta1, theta2) the X^b frames show, deg.
     xb_background
         (N,) int64 index into ``config.backgrounds``.
     xr
@@ -233,6 +256,7 @@ class Database:
 
     xb: np.ndarray
     xb_labels: np.ndarray
+    xb_true_deg: np.ndarray
     xb_background: np.ndarray
     xr: np.ndarray
     xr_labels: np.ndarray
@@ -316,15 +340,37 @@ def load_database(directory: str | Path, config: DatabaseConfig) -> Database:
         xb = _unpack(xb_t["masks"], n, s)
         xr = _unpack(xr_t["masks"], m, s)
         xb_labels, xr_labels = xb_t["labels"], xr_t["labels"]
-        xb_bg = xb_t["background"]
+        xb_true, xb_bg = xb_t["true_deg"], xb_t["background"]
     except (KeyError, TypeError, ValueError) as exc:
         raise EndoservoError(f"{directory} is corrupted ({exc!r})") from None
-    if xb_labels.shape != (n, 2) or xr_labels.shape != (m, 2) or xb_bg.shape != (n,):
+    if (
+        xb_labels.shape != (n, 2)
+        or xb_true.shape != (n, 2)
+        or xr_labels.shape != (m, 2)
+        or xb_bg.shape != (n,)
+    ):
         raise EndoservoError(f"{directory} is corrupted: label arrays have the wrong shape")
-    return Database(xb, xb_labels, xb_bg, xr, xr_labels, config, directory)
+    return Database(xb, xb_labels, xb_true, xb_bg, xr, xr_labels, config, directory)
 
 
 # ------------------------------------------------------------------------------ build
+
+
+def _xb_poses(config: DatabaseConfig, encoder: EncoderConfig, background: int) -> np.ndarray:
+    """(G1 * G2, 2) the true angles of one background's X^b frames, deg, in grid order.
+
+    With ``pose_scatter="encoder-count"`` each joint rests uniformly inside the encoder
+    count nearest its grid angle (seeded by the config's seed and the background's index),
+    so its encoder reading snaps back to that grid angle while the frame is up to one
+    count off it; with ``"none"`` the poses are the grid angles.
+    """
+    grid = np.array([(a, b) for a in config.theta1_grid for b in config.theta2_grid])
+    res = encoder.resolution_deg
+    if config.pose_scatter == "none" or res == 0.0:
+        return grid
+    rng = np.random.default_rng([config.seed, background, 0x5CA7])
+    counts = encoder.quantise_deg(grid)
+    return counts + rng.uniform(-0.5, 0.5, grid.shape) * res
 
 
 def _render_all(config: DatabaseConfig, progress: bool) -> dict[str, np.ndarray]:
@@ -339,6 +385,7 @@ def _render_all(config: DatabaseConfig, progress: bool) -> dict[str, np.ndarray]
     xr = np.zeros((m, s, s), bool)
     xb = np.zeros((m * nb, s, s), bool)
     xb_labels = np.zeros((m * nb, 2), np.float64)
+    xb_true = np.zeros((m * nb, 2), np.float64)
     xb_bg = np.zeros(m * nb, np.int64)
     xr_labels = np.asarray(grid, np.float64).reshape(m, 2)
     bar = Progress(
@@ -363,17 +410,26 @@ def _render_all(config: DatabaseConfig, progress: bool) -> dict[str, np.ndarray]
             endo = EndoscopeRenderer(
                 config.scene, background=background, seed=config.seed, background_seed=config.seed
             )
+            true_deg = _xb_poses(config, encoder, b)
             try:
-                for i, (t1, t2) in enumerate(grid):
-                    frame = endo.render(t1, t2, frame_index=i)
+                for i, (t1, t2) in enumerate(true_deg):
+                    frame = endo.render(float(t1), float(t2), frame_index=i)
                     row = b * m + i
                     xb[row] = segment(frame.image, config.segmentation, output_shape=(s, s))
-                    xb_labels[row] = encoder.quantise_deg(np.array([t1, t2]))
+                    xb_labels[row] = encoder.quantise_deg(true_deg[i])
+                    xb_true[row] = true_deg[i]
                     xb_bg[row] = b
                     bar.advance(task)
             finally:
                 endo.close()
-    return {"xb": xb, "xb_labels": xb_labels, "xb_bg": xb_bg, "xr": xr, "xr_labels": xr_labels}
+    return {
+        "xb": xb,
+        "xb_labels": xb_labels,
+        "xb_true": xb_true,
+        "xb_bg": xb_bg,
+        "xr": xr,
+        "xr_labels": xr_labels,
+    }
 
 
 def build_database(config: DatabaseConfig, root: str | Path, progress: bool = True) -> Database:
@@ -413,6 +469,7 @@ def build_database(config: DatabaseConfig, root: str | Path, progress: bool = Tr
             {
                 "masks": _pack(arrays["xb"]),
                 "labels": arrays["xb_labels"],
+                "true_deg": arrays["xb_true"],
                 "background": arrays["xb_bg"],
             },
         )

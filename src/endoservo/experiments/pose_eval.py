@@ -3,8 +3,9 @@
 Three cases, each reported as the RMSE of θ̂ − θ per joint:
 
 ``training``
-    The estimator re-run on its own training masks X^b (Fig. 7(a)-(b)), against their
-    labels (the grid angle nearest the encoder reading, as in training).
+    The estimator re-run on its own training masks X^b (Fig. 7(a)-(b)), against the
+    true angles the frames show. Those lie up to one encoder count off the grid labels
+    the estimator was trained on (:attr:`~endoservo.dataset.Database.xb_true_deg`).
 ``sine``
     The camera observes the true joint angle at 30 Hz along the reference sine (both
     joints at once, full ranges), rendered through the endoscope camera with motion blur
@@ -169,7 +170,7 @@ def evaluate_training_images(
         est = estimator.estimate_mask(db.xb[i])
         hat[row] = (est.theta1_deg, est.theta2_deg)
         conf[row], ms[row] = est.confidence, est.ms
-    truth = db.xb_grid_labels[idx].astype(np.float64)
+    truth = db.xb_true_deg[idx].astype(np.float64)
     return TrajectoryEvaluation("training", "all", idx.astype(np.float64), truth, hat, conf, ms)
 
 
