@@ -41,6 +41,33 @@ def test_fit_recovers_a_known_backlash_exactly():
     np.testing.assert_allclose(fit.offset_deg, TRUE.offset_deg, atol=FIT_RTOL)
 
 
+def test_a_velocity_window_keeps_the_fit_exact_on_a_smooth_record():
+    """The window's reach is eroded from the branches: no dead-zone sample enters. Eroding
+    by one sample only (as without a window) measured a half-width 0.035° short."""
+    t, cmd = sine()
+    fit = fit_backlash(cmd, TRUE.predict(cmd), DT_S, mask=t > 2.0, velocity_window_s=0.05)
+    np.testing.assert_allclose(fit.gain, TRUE.gain, rtol=FIT_RTOL)
+    np.testing.assert_allclose(fit.half_width_deg, TRUE.half_width_deg, rtol=FIT_RTOL)
+    np.testing.assert_allclose(fit.offset_deg, TRUE.offset_deg, atol=FIT_RTOL)
+
+
+def test_the_fit_reads_an_encoder_staircase_through_a_velocity_window():
+    """A 400-count encoder's reading steps every 0.9°, so its one-sample velocity is 0
+    between counts and no sample follows a branch; over a 50 ms window it does, and the
+    uniform quantisation error averages out (measured: half-widths within 0.006°, gains
+    within 0.11 %, offsets within 0.02°, against a count of 0.9°)."""
+    from endoservo.plant.config import EncoderConfig
+
+    t, cmd = sine()
+    reading = EncoderConfig().quantise_deg(TRUE.predict(cmd))
+    with pytest.raises(EndoservoError, match="only 0 samples follow the ascending branch"):
+        fit_backlash(cmd, reading, DT_S, mask=t > 2.0)
+    fit = fit_backlash(cmd, reading, DT_S, mask=t > 2.0, velocity_window_s=0.05)
+    np.testing.assert_allclose(fit.gain, TRUE.gain, rtol=3e-3)
+    np.testing.assert_allclose(fit.half_width_deg, TRUE.half_width_deg, atol=0.02)
+    np.testing.assert_allclose(fit.offset_deg, TRUE.offset_deg, atol=0.05)
+
+
 def test_inverse_feedforward_cancels_the_backlash_it_was_fitted_on():
     t, theta_d = sine(periods=4)
     ff = ModelFeedForward(TRUE, DT_S, FeedForwardConfig(velocity_scale_deg_s=1.0))
@@ -129,6 +156,10 @@ def test_a_nan_master_joint_keeps_its_command_and_spoils_nothing_after():
      (lambda: ModelFeedForward(TRUE, DT_S, config="x"), r"config='x' is not a FeedForwardConfig"),
      (lambda: NoCompensation(2, "x"), r"joint_limits='x' is not a JointLimits"),
      (lambda: FeedForwardConfig(joint_limits="x"), r"joint_limits='x' is not a JointLimits"),
+     (lambda: FeedForwardConfig(velocity_window_s=-0.1),
+      r"velocity_window_s=-0.1 s is out of range"),
+     (lambda: fit_backlash(sine()[1], sine()[1], DT_S, velocity_window_s=float("nan")),
+      r"velocity_window_s=nan is not finite"),
      (lambda: fit_backlash(sine()[1], sine()[1], DT_S, mask=np.ones(5, bool)),
       r"mask has shape \(5,\); expected \(6000,\)")],
 )  # fmt: skip

@@ -289,8 +289,10 @@ def test_table2_refuses_bad_cells_before_running_any(plant, bends, comps, trials
         run_table2(plant.config, bends, comps, trials, ClosedLoopConfig(), SineTrajectory())
 
 
-def test_identify_feedforward_fits_the_open_loop_run_without_its_first_period():
-    from endoservo.control import fit_backlash
+def test_identify_feedforward_fits_the_encoder_of_the_open_loop_run_without_its_first_period():
+    """model-ff is identified from what a bench measures, the encoder's reading; from the
+    true angle the same fit differs by a little (it would be cleaner data)."""
+    from endoservo.control import FeedForwardConfig, fit_backlash
     from endoservo.experiments.closed_loop import identify_feedforward
     from endoservo.experiments.trajectories import reference_sine
 
@@ -298,5 +300,15 @@ def test_identify_feedforward_fits_the_open_loop_run_without_its_first_period():
     traj = reference_sine(pc.n_joints, 3)
     t, d = traj.sample(pc.dt_s)
     run = TendonSheathPlant(pc, 0.0).simulate(d)
-    expected = fit_backlash(d, run.theta_deg, pc.dt_s, mask=t > traj.period_s)
-    assert identify_feedforward(pc).model == expected
+    window = FeedForwardConfig().velocity_window_s
+    fit = lambda out: fit_backlash(d, out, pc.dt_s, mask=t > traj.period_s,  # noqa: E731
+                                   velocity_window_s=window)  # fmt: skip
+    model = identify_feedforward(pc).model
+    assert model == fit(run.encoder_deg)
+    from_truth = fit(run.theta_deg)
+    assert model != from_truth
+    # the plant is no ideal backlash, so which samples count as following a branch moves
+    # the fit; with the reading's velocity over 200 ms it stays within half a count
+    # (measured: half-widths +0.12 / -0.34 deg, gains +1.5 / -1.8 %)
+    np.testing.assert_allclose(model.half_width_deg, from_truth.half_width_deg, atol=0.45)
+    np.testing.assert_allclose(model.gain, from_truth.gain, rtol=0.025)

@@ -15,8 +15,12 @@
 
     Fitting is closed form (:func:`fit_backlash`): linear least squares of θ on
     [θ_c, sign(θ̇_c), 1] over the samples where the output follows the input (both move
-    the same way faster than a threshold, and so do both neighbours), which excludes the
-    dead zones and their corners. The inverse is
+    the same way faster than a threshold, and so do their neighbours), which excludes the
+    dead zones and their corners. The identification measures θ with the joint encoder,
+    as a bench would: its 0.9° steps leave the output's velocity zero between counts, so
+    that velocity is a central difference over a window that spans a count at the
+    branches' speeds (:attr:`FeedForwardConfig.velocity_window_s`); the quantisation
+    error itself averages out in the least squares. The inverse is
     ``θ_c = (θ_d − c)/g + ε·σ(θ̇_d)``, with the smooth sign σ(v) = tanh(v / v_s) (v_s =
     :attr:`FeedForwardConfig.velocity_scale_deg_s`): it switches the ε offset over the
     short time around a reversal where |θ̇_d| < v_s instead of jumping, and is 0 when the
@@ -44,6 +48,8 @@ FloatArray = NDArray[np.float64]
 
 #: Fewest followed samples per direction that :func:`fit_backlash` accepts.
 MIN_BRANCH_SAMPLES = 20
+#: Longest output-velocity window :func:`fit_backlash` accepts (s).
+MAX_VELOCITY_WINDOW_S = 1.0
 
 
 def check_joint_limits(joint_limits: object) -> None:
@@ -181,6 +187,27 @@ class BacklashModel:
         return np.array(self.gain) * out + np.array(self.offset_deg)
 
 
+def _central_velocity(x: FloatArray, dt_s: float, half: int) -> FloatArray:
+    """dx/dt (deg/s) as the central difference over ``2 * half`` samples (``half`` <= 1:
+    ``numpy.gradient``). The first and last ``half`` samples keep the gradient's value;
+    :func:`_erode` drops them."""
+    v = np.gradient(x, dt_s)
+    if half > 1 and x.size > 2 * half:
+        v[half:-half] = (x[2 * half :] - x[: -2 * half]) / (2 * half * dt_s)
+    return v
+
+
+def _erode(mask: NDArray[np.bool_], radius: int) -> NDArray[np.bool_]:
+    """``mask`` where every sample within ``radius`` of it is set (the ends count unset)."""
+    unset = np.r_[0, np.cumsum(~mask)]
+    n = mask.size
+    k = np.arange(n)
+    lo, hi = k - radius, k + radius + 1
+    inside = (lo >= 0) & (hi <= n)
+    count = unset[np.clip(hi, 0, n)] - unset[np.clip(lo, 0, n)]
+    return inside & (count == 0)
+
+
 def fit_backlash(
     theta_c_deg: FloatArray,
     theta_deg: FloatArray,
@@ -188,6 +215,7 @@ def fit_backlash(
     *,
     mask: NDArray[np.bool_] | None = None,
     moving_threshold_deg_s: float = 2.0,
+    velocity_window_s: float = 0.0,
 ) -> BacklashModel:
     """Fit :class:`BacklashModel` to an open-loop record, per joint, in closed form.
 
@@ -202,6 +230,12 @@ def fit_backlash(
     moving_threshold_deg_s
         Both |θ̇_c| and |θ̇| must exceed it, with the same sign, for a sample to count as
         following a branch (deg/s).
+    velocity_window_s
+        θ̇ is the central difference of θ over this window (s), and a sample counts only
+        if every sample within half a window of it does too, so that no sample of a dead
+        zone enters through the window's reach. 0: one sample each side
+        (``numpy.gradient``), right for a smooth θ; a quantised θ (an encoder's) needs a
+        window over which the branch moves at least a count.
 
     Raises
     ------
@@ -217,6 +251,8 @@ def fit_backlash(
         )
     dt = check_positive("dt_s", dt_s)
     thr = check_positive("moving_threshold_deg_s", moving_threshold_deg_s)
+    window_s = check_range("velocity_window_s", velocity_window_s, 0.0, MAX_VELOCITY_WINDOW_S, " s")
+    half = round(window_s / (2.0 * dt))
     m = np.ones(cmd.shape[0], bool) if mask is None else np.asarray(mask, bool)
     if m.shape != (cmd.shape[0],):
         raise EndoservoError(
@@ -225,10 +261,10 @@ def fit_backlash(
     gains, eps, offs = [], [], []
     for j in range(cmd.shape[1]):
         vc = np.gradient(cmd[:, j], dt)
-        vo = np.gradient(out[:, j], dt)
+        vo = _central_velocity(out[:, j], dt, half)
         s = np.sign(vc)
         follow = m & (np.abs(vc) > thr) & (np.abs(vo) > thr) & (np.sign(vo) == s)
-        follow[1:-1] &= follow[:-2] & follow[2:]  # drop the corner samples of each branch
+        follow = _erode(follow, max(half, 1))  # drop the corner samples of each branch
         for direction in (1.0, -1.0):
             count = int(np.sum(follow & (s == direction)))
             if count < MIN_BRANCH_SAMPLES:
@@ -262,6 +298,12 @@ class FeedForwardConfig:
         v_s of the smooth sign tanh(θ̇_d / v_s), deg/s.
     moving_threshold_deg_s
         See :func:`fit_backlash`.
+    velocity_window_s
+        The window of the encoder reading's velocity in the identification (s; see
+        :func:`fit_backlash`). 200 ms spans a 0.9° count from 4.5 °/s (the reference
+        sine's branches move at up to 35 °/s for θ1 and 63 °/s for θ2). Over 50 ms the
+        reading's velocity jitters between one count and two, which moved the samples
+        chosen and the fitted half-widths by 0.8–0.9° against the true angle's fit.
     joint_limits
         The command range; ``None``: ±90° per joint.
     """
@@ -270,6 +312,7 @@ class FeedForwardConfig:
     identification_periods: int = 3
     velocity_scale_deg_s: float = 5.0
     moving_threshold_deg_s: float = 2.0
+    velocity_window_s: float = 0.2
     joint_limits: JointLimits | None = None
 
     def __post_init__(self) -> None:
@@ -277,6 +320,7 @@ class FeedForwardConfig:
         check_int("identification_periods", self.identification_periods, 2, 100)
         check_positive("velocity_scale_deg_s", self.velocity_scale_deg_s)
         check_positive("moving_threshold_deg_s", self.moving_threshold_deg_s)
+        check_range("velocity_window_s", self.velocity_window_s, 0.0, MAX_VELOCITY_WINDOW_S, " s")
         check_joint_limits(self.joint_limits)
 
 

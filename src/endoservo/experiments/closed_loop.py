@@ -318,8 +318,9 @@ def identify_feedforward(
 
     The classical approach: a fresh :class:`~endoservo.plant.tsm.TendonSheathPlant` at
     ``config.identification_bend_deg`` (0° by default) runs the identification sine open
-    loop, and :func:`~endoservo.control.fit_backlash` fits its commands and true joint
-    angles, without the first period.
+    loop, and :func:`~endoservo.control.fit_backlash` fits its commands and the joint
+    encoder's readings (what a bench measures; not the true angle), without the first
+    period, with the output velocity over ``config.velocity_window_s``.
 
     Parameters
     ----------
@@ -338,10 +339,11 @@ def identify_feedforward(
     run = plant.simulate(theta_d)
     model = fit_backlash(
         theta_d,
-        run.theta_deg,
+        run.encoder_deg,
         plant_config.dt_s,
         mask=t > traj.period_s,
         moving_threshold_deg_s=cfg.moving_threshold_deg_s,
+        velocity_window_s=cfg.velocity_window_s,
     )
     return ModelFeedForward(model, plant_config.dt_s, cfg)
 
