@@ -62,3 +62,34 @@ def test_the_sine_case_is_the_reference_sine_from_rest() -> None:
     assert len(t) == 600 and t[0] == pytest.approx(1.0 / CAMERA_RATE_HZ)
     np.testing.assert_array_equal(theta, ref[: len(t)])
     np.testing.assert_array_equal(t, ref_t[: len(t)])
+
+
+def test_the_training_case_is_scored_against_the_frames_true_angles() -> None:
+    """Fig. 7's training case compares the estimate with the true angle each X^b frame
+    shows, not its grid label: an estimator that returns the grid label exactly still
+    errs by the pose scatter, in closed form."""
+    from types import SimpleNamespace
+
+    from endoservo.dataset import Database, DatabaseConfig
+    from endoservo.experiments.pose_eval import evaluate_training_images
+
+    cfg = DatabaseConfig(step_deg=25.0, theta1_range_deg=(0, 25), theta2_range_deg=(-25, 25),
+                         backgrounds=("colon",), image_size=8)  # fmt: skip
+    grid = np.array([(a, b) for a in cfg.theta1_grid for b in cfg.theta2_grid])
+    offset = np.array([[0.3, -0.6], [-0.2, 0.8], [0.45, 0.0], [0.0, -0.3], [-0.4, 0.1],
+                       [0.6, 0.5]])  # fmt: skip
+    masks = np.zeros((len(grid), 8, 8), bool)
+    for i in range(len(grid)):
+        masks[i, 0, i] = True  # each row says which grid pose it is
+    labels = grid + offset / 2  # (pairing snaps these back to the grid)
+    db = Database(masks, labels, grid + offset, np.zeros(len(grid), np.int64), masks.copy(),
+                  grid, cfg)  # fmt: skip
+
+    class OnTheGrid:
+        def estimate_mask(self, mask: np.ndarray) -> SimpleNamespace:
+            t1, t2 = grid[int(np.flatnonzero(mask[0])[0])]
+            return SimpleNamespace(theta1_deg=t1, theta2_deg=t2, confidence=1.0, ms=0.1)
+
+    ev = evaluate_training_images(OnTheGrid(), db)  # type: ignore[arg-type]
+    np.testing.assert_array_equal(ev.theta_true_deg, grid + offset)
+    np.testing.assert_allclose(ev.rmse_deg(), np.sqrt(np.mean(offset**2, axis=0)))
