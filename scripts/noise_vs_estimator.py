@@ -8,7 +8,7 @@ seeded white Gaussian noise, at full confidence, with and without the 10 ms deli
 latency. It prints θ1 / θ2's hysteresis size per case, beside encoder-pid-30hz:
 
 * delay alone (noise 0): what the 10 ms latency costs;
-* white noise of ``--noise-deg`` (θ1 and θ2; default 0.55° and 0.9°, the estimation
+* white noise of ``--noise-deg`` (θ1 and θ2; default 0.8° and 1.0°, the estimation
   RMSE of Table II's vision-pid trials; one value sets both), over ``--seeds`` seeds:
   what an estimator with the same RMS error but independent from frame to frame would
   cost.
@@ -20,7 +20,7 @@ consecutive frames' errors.
 
 With ``--tune`` it instead repeats the grid search the default gains came from (K_p ×
 K_i, both joints alike, 2 seeds, the worst hysteresis size over the four bends) with
-white noise of θ1 0.55° / θ2 0.9° (the estimator's measured RMS) times each
+white noise of θ1 0.8° / θ2 1.0° (the estimator's measured RMS) times each
 ``--noise-scale``, and prints the best pairs and the defaults' row at each scale.
 
 With ``--heldout`` it checks the best pairs of that search against the defaults with the
@@ -116,8 +116,10 @@ def hysteresis_sizes(
     return [r["hysteresis_size_deg"] for r in rows]
 
 
-#: The estimator's measured RMS error in the Table II trials (θ1, θ2), deg.
-ESTIMATOR_RMS_DEG = (0.55, 0.9)
+#: The estimator's measured RMS error in the Table II trials (θ1, θ2), deg: θ1 0.75–0.81°,
+#: θ2 0.95–1.01° over the vision-pid trials. (The default gains were searched with the
+#: 0.55 / 0.9° of the networks trained before the X^b poses scattered in their count.)
+ESTIMATOR_RMS_DEG = (0.8, 1.0)
 BENDS_DEG = (0.0, 90.0, 180.0, 270.0)
 
 

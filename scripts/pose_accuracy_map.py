@@ -15,12 +15,12 @@ the refinement off (the paper's grid angles) and on, and prints
     .venv/bin/python scripts/pose_accuracy_map.py --poses 600 --model DIR
 
 On the default preset, with 300 poses per background (seed 0), the refinement (along
-the grid lines, then θ2 across θ1) lowers the RMSE θ1 / θ2 from 0.84 / 1.21° to
-0.58 / 1.03° on colon, from 0.90 / 1.51° to 0.71 / 1.39° on stomach and from
-1.11 / 1.73° to 0.93 / 1.55° on larynx, and θ2's p99 on all three (3.43 / 6.02 / 5.39°
-→ 2.48 / 5.05 / 4.59°), but not always the largest error (θ2 on colon: 5.7 → 6.2°):
-where the nearest render is already wrong, the vertex can move the estimate further.
-About 30 s on 2 cores.
+the grid lines, then θ2 across θ1) lowers the RMSE θ1 / θ2 from 0.98 / 1.21° to
+0.72 / 1.03° on colon, from 0.90 / 1.43° to 0.67 / 1.29° on stomach and from
+1.20 / 1.69° to 1.07 / 1.47° on larynx, and θ2's p99 on all three (3.54 / 4.88 / 5.05°
+→ 3.42 / 4.28 / 4.24°). It need not lower the largest error (with earlier networks, θ2
+on colon went from 5.7 to 6.2°): where the nearest render is already wrong, the vertex
+can move the estimate further. About 45 s on 2 cores.
 """
 
 from __future__ import annotations

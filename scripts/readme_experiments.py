@@ -2,12 +2,14 @@
 
 Each case is one ``endoservo experiment`` (default preset's model, ``paper`` profile): the
 generalisation cases (135°, 360°, a user image of unseen tissue at 90°), the ``teleop``
-master at 90° and 270°, and θ2's correction limit at 270° over two seeds. Every case runs
-``none``, ``vision-pid`` and ``vision-pid-ff`` where the README compares them.
+master at 90° and 270°, θ2's correction limit at 270° over two seeds, and vision-pid on
+the stomach and larynx backgrounds at Table II's four bends (the colon row is Table II's
+own trial 0). Every case runs ``none``, ``vision-pid`` and ``vision-pid-ff`` where the
+README compares them.
 
 Usage (from the repository root, after ``make run`` has built the model)::
 
-    .venv/bin/python scripts/readme_experiments.py            # about 8 min on 2 cores
+    .venv/bin/python scripts/readme_experiments.py            # about 25 min on 2 cores
 
 It prints one row per trial (hysteresis size θ1 / θ2 and RMSE, deg) and writes the JSON
 rows to ``runs/readme_experiments/rows.json``.
@@ -66,6 +68,11 @@ def main() -> None:
             cases.append((f"vision-pid_270_limit{limit}_seed{seed}",
                           ["--sheath-deg", "270", "--compensator", "vision-pid",
                            "--seed", str(seed), "--loop-config", str(config)]))  # fmt: skip
+    for background in ("stomach", "larynx"):
+        for bend in (0, 90, 180, 270):
+            cases.append((f"vision-pid_{background}_{bend:03d}",
+                          ["--sheath-deg", str(bend), "--compensator", "vision-pid",
+                           "--background", background]))  # fmt: skip
     rows = []
     for name, args in cases:
         row = trial(name, *args)
