@@ -195,6 +195,11 @@ class DatabaseConfig:
         """(G2,) theta2 grid angles, deg."""
         return grid_values(*self.theta2_range_deg, self.step_deg)
 
+    @property
+    def grid_deg(self) -> np.ndarray:
+        """(G1 * G2, 2) every (theta1, theta2) grid pose, theta2 varying fastest, deg."""
+        return np.array([(a, b) for a in self.theta1_grid for b in self.theta2_grid])
+
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (paths as strings), also the input of the hash."""
         d = asdict(self)
@@ -364,7 +369,7 @@ def _xb_poses(config: DatabaseConfig, encoder: EncoderConfig, background: int) -
     so its encoder reading snaps back to that grid angle while the frame is up to one
     count off it; with ``"none"`` the poses are the grid angles.
     """
-    grid = np.array([(a, b) for a in config.theta1_grid for b in config.theta2_grid])
+    grid = config.grid_deg
     res = encoder.resolution_deg
     if config.pose_scatter == "none" or res == 0.0:
         return grid
@@ -377,9 +382,8 @@ def _render_all(config: DatabaseConfig, progress: bool) -> dict[str, np.ndarray]
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
     s = config.image_size
-    g1, g2 = config.theta1_grid, config.theta2_grid
-    grid = [(float(a), float(b)) for a in g1 for b in g2]
-    m = len(grid)
+    xr_labels = config.grid_deg
+    m = len(xr_labels)
     nb = len(config.backgrounds)
     encoder = EncoderConfig()
     xr = np.zeros((m, s, s), bool)
@@ -387,7 +391,6 @@ def _render_all(config: DatabaseConfig, progress: bool) -> dict[str, np.ndarray]
     xb_labels = np.zeros((m * nb, 2), np.float64)
     xb_true = np.zeros((m * nb, 2), np.float64)
     xb_bg = np.zeros(m * nb, np.int64)
-    xr_labels = np.asarray(grid, np.float64).reshape(m, 2)
     bar = Progress(
         "[progress.description]{task.description}",
         BarColumn(),
@@ -400,8 +403,8 @@ def _render_all(config: DatabaseConfig, progress: bool) -> dict[str, np.ndarray]
         task = bar.add_task("database X^r (CAD)", total=m * (1 + nb))
         cad = CadRenderer(config.scene)
         try:
-            for i, (t1, t2) in enumerate(grid):
-                xr[i] = cad.render(t1, t2, size=(s, s))
+            for i, (t1, t2) in enumerate(xr_labels):
+                xr[i] = cad.render(float(t1), float(t2), size=(s, s))
                 bar.advance(task)
         finally:
             cad.close()
