@@ -5,11 +5,13 @@ generalisation cases (135°, 360°, a user image of unseen tissue at 90°), the 
 master at 90° and 270°, θ2's correction limit at 270° over two seeds, and vision-pid on
 the stomach and larynx backgrounds at Table II's four bends (the colon row is Table II's
 own trial 0). Every case runs ``none``, ``vision-pid`` and ``vision-pid-ff`` where the
-README compares them.
+README compares them, and ``vision-observer-pid`` on the generalisation, teleop and
+background cases.
 
 Usage (from the repository root, after ``make run`` has built the model)::
 
-    .venv/bin/python scripts/readme_experiments.py            # about 25 min on 2 cores
+    .venv/bin/python scripts/readme_experiments.py            # about 40 min on 2 cores
+    .venv/bin/python scripts/readme_experiments.py vision-observer-pid   # only its cases
 
 It prints one row per trial (hysteresis size θ1 / θ2 and RMSE, deg) and writes the JSON
 rows to ``runs/readme_experiments/rows.json``.
@@ -50,7 +52,7 @@ def main() -> None:
     OUT.mkdir(parents=True, exist_ok=True)
     tissue = str(user_tissue(OUT / "user_tissue.jpg"))
     cases: list[tuple[str, list[str]]] = []
-    for comp in ("none", "vision-pid", "vision-pid-ff"):
+    for comp in ("none", "vision-pid", "vision-pid-ff", "vision-observer-pid"):
         cases += [
             (f"{comp}_135", ["--sheath-deg", "135", "--compensator", comp]),
             (f"{comp}_360", ["--sheath-deg", "360", "--compensator", comp]),
@@ -68,11 +70,15 @@ def main() -> None:
             cases.append((f"vision-pid_270_limit{limit}_seed{seed}",
                           ["--sheath-deg", "270", "--compensator", "vision-pid",
                            "--seed", str(seed), "--loop-config", str(config)]))  # fmt: skip
-    for background in ("stomach", "larynx"):
-        for bend in (0, 90, 180, 270):
-            cases.append((f"vision-pid_{background}_{bend:03d}",
-                          ["--sheath-deg", str(bend), "--compensator", "vision-pid",
-                           "--background", background]))  # fmt: skip
+    for comp in ("vision-pid", "vision-observer-pid"):
+        for background in ("stomach", "larynx"):
+            for bend in (0, 90, 180, 270):
+                cases.append((f"{comp}_{background}_{bend:03d}",
+                              ["--sheath-deg", str(bend), "--compensator", comp,
+                               "--background", background]))  # fmt: skip
+    only = sys.argv[1:]
+    if only:
+        cases = [(n, a) for n, a in cases if any(n.startswith(f"{c}_") for c in only)]
     rows = []
     for name, args in cases:
         row = trial(name, *args)
@@ -85,7 +91,8 @@ def main() -> None:
             + (f"  est. RMSE {est[0]:.2f} / {est[1]:.2f}" if est[0] is not None else ""),
             flush=True,
         )
-    (OUT / "rows.json").write_text(json.dumps(rows, indent=2) + "\n")
+    name = "rows.json" if not only else f"rows_{'_'.join(only)}.json"
+    (OUT / name).write_text(json.dumps(rows, indent=2) + "\n")
 
 
 if __name__ == "__main__":

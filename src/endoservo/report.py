@@ -142,6 +142,14 @@ def write_report(
                 "(`endoservo.control.adaptive`).",
                 "",
             ]
+        if any(r["compensator"] == "vision-observer-pid" for r in results["table2"]):
+            lines += [
+                "`vision-observer-pid` is beyond the paper: a PID at 1 kHz on a 1 kHz joint "
+                "estimate, a backlash model of the motors' positions whose offset and dead "
+                "zone a Kalman filter identifies online from the 30 Hz vision "
+                "(`endoservo.control.observer`).",
+                "",
+            ]
         lines += table2_lines(results["table2"], results.get("rmse_reduction", []))
     if "fig8" in fig:
         lines += ["## Fig. 8: hysteresis loops", "", f"![Fig. 8]({fig['fig8']})", ""]

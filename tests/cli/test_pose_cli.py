@@ -205,20 +205,20 @@ def test_run_quick_writes_the_documented_results_and_reuses_them(cache, tmp_path
     row_keys = {"sheath_deg", "compensator", "joint", "hysteresis_size_deg", "rmse_deg"}
     assert all(row_keys <= set(r) for r in results["table2"])
     cells = {(r["sheath_deg"], r["compensator"], r["joint"]) for r in results["table2"]}
-    assert len(cells) == 2 * 6 * 2  # quick: 2 bends × 6 compensators × 2 joints
+    assert len(cells) == 2 * 7 * 2  # quick: 2 bends × 7 compensators × 2 joints
     assert set(results["latency_ms"]) == {"p50", "p99"} and results["pose"]
     assert results["cached"] is False
     limits = {"vision-pid": 15.0, "encoder-pid-30hz": 15.0, "encoder-pid-1khz": 25.0,
-              "vision-pid-ff": 40.0}  # fmt: skip
+              "vision-pid-ff": 40.0, "vision-observer-pid": 25.0}  # fmt: skip
     for r in results["table2"]:  # the safety claim, over a whole run
         if r["compensator"] in limits:
             assert r["max_abs_correction_deg"] <= limits[r["compensator"]] + 1e-9
     red = results["rmse_reduction"]
     reductions = {(r["compensator"], r["sheath_deg"], r["joint"]) for r in red}
-    assert reductions == {(c, b, j) for c in ("vision-pid", "vision-pid-ff") for b in (0.0, 180.0)
-                          for j in (1, 2)}  # fmt: skip
+    vision = ("vision-pid", "vision-pid-ff", "vision-observer-pid")
+    assert reductions == {(c, b, j) for c in vision for b in (0.0, 180.0) for j in (1, 2)}
     series = sorted(out.glob("timeseries_*.csv"))
-    assert len(series) == 2 * 6
+    assert len(series) == 2 * 7
     for path in series:
         data = np.genfromtxt(path, delimiter=",", names=True)
         assert np.isfinite(data["theta1_c_deg"]).all() and np.isfinite(data["theta2_c_deg"]).all()

@@ -15,12 +15,15 @@ from closed_loop_doubles import BlankCamera, OracleEstimator
 from endoservo.control import PIDConfig
 from endoservo.experiments.closed_loop import (
     ClosedLoopConfig,
+    build_compensator,
     closed_loop_metrics,
     identify_feedforward,
+    motor_joint_angles,
     run_closed_loop,
     sine_evaluation_mask,
 )
 from endoservo.experiments.trajectories import SineTrajectory
+from endoservo.kinematics import joint_from_motors_deg, motors_from_joint_deg
 from endoservo.plant.profiles import load_profile
 from endoservo.plant.tsm import TendonSheathPlant
 
@@ -50,7 +53,7 @@ def runs(plant_config, feedforward):
     out = {}
     trials = [("none", 180.0), ("vision-pid", 180.0), ("encoder-pid-30hz", 180.0),
               ("encoder-pid-1khz", 180.0), ("none", 0.0), ("model-ff", 0.0),
-              ("model-ff", 270.0)]  # fmt: skip
+              ("model-ff", 270.0), ("vision-observer-pid", 180.0)]  # fmt: skip
     for name, bend in trials:
         plant = TendonSheathPlant(plant_config, bend)
         cfg = ClosedLoopConfig(compensator=name, seed=3)
@@ -69,6 +72,44 @@ def test_vision_pid_removes_most_of_the_error_at_180(runs):
     assert (
         rmse(runs, "vision-pid", 180.0) <= (1 - MIN_REDUCTION) * rmse(runs, "none", 180.0)
     ).all()
+
+
+def test_the_observer_pid_removes_most_of_the_error_at_180(runs):
+    """The 1 kHz estimate from the motors and vision: at least vision-pid's reduction."""
+    assert (
+        rmse(runs, "vision-observer-pid", 180.0) <= (1 - MIN_REDUCTION) * rmse(runs, "none", 180.0)
+    ).all()
+
+
+def test_the_observer_pid_reads_the_motors_every_tick(plant_config):
+    """On the tendon-sheath plant the runner hands the observer, after every step, the
+    joint angles that the motors' measured positions mean (Eq. 5-6 inverted)."""
+    plant = TendonSheathPlant(plant_config, 90.0)
+    cfg = ClosedLoopConfig(compensator="vision-observer-pid")
+    comp = build_compensator(cfg, 2)
+    seen: list[tuple[int, np.ndarray | None]] = []
+    sense = comp.sense
+    comp.sense = lambda k, m: (seen.append((k, m)), sense(k, m))[1]
+    short = SineTrajectory(amplitude_deg=(20.0, 30.0), offset_deg=(22.5, 0.0), frequency_hz=1.0,
+                           periods=2)  # fmt: skip
+    res = run_closed_loop(plant, short, cfg, compensator=comp, camera=BlankCamera(),
+                          estimator=OracleEstimator(plant, NOISE_DEG, seed=0))  # fmt: skip
+    assert [k for k, _ in seen] == list(range(len(res.t_s)))
+    kin = plant_config.kinematics
+    for k in (0, 500, len(seen) - 1):
+        want = joint_from_motors_deg(res.motor_deg[k, :, 0], res.motor_deg[k, :, 1], kin)
+        np.testing.assert_allclose(seen[k][1], want, atol=1e-12)
+
+
+def test_motor_joint_angles_inverts_the_kinematics_and_refuses_what_it_cannot(plant_config):
+    kin = plant_config.kinematics
+    theta = np.array([30.0, -45.0])
+    qa, qb = motors_from_joint_deg(theta, kin)
+    np.testing.assert_allclose(motor_joint_angles(np.column_stack([qa, qb]), kin), theta,
+                               atol=1e-9)  # fmt: skip
+    assert motor_joint_angles(np.full((2, 2), np.nan), kin) is None  # a plant without motors
+    assert motor_joint_angles(np.column_stack([qa, qb]), None) is None  # no kinematics
+    assert motor_joint_angles(np.array([[1e6, 0.0], [0.0, 0.0]]), kin) is None  # no such angle
 
 
 def test_encoder_pid_at_1khz_is_at_least_as_good_as_at_30hz(runs):

@@ -30,8 +30,8 @@ def experiment(
     compensator: Annotated[
         str,
         typer.Option(
-            help="none, vision-pid, encoder-pid-30hz, encoder-pid-1khz, model-ff or "
-            "vision-pid-ff (beyond the paper)."
+            help="none, vision-pid, encoder-pid-30hz, encoder-pid-1khz, model-ff, or "
+            "vision-pid-ff or vision-observer-pid (beyond the paper)."
         ),
     ],
     trajectory: Annotated[

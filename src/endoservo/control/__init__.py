@@ -19,6 +19,9 @@ Public API
 :class:`AdaptiveFeedForwardPID`, :class:`AdaptiveFeedForwardConfig`
     Beyond the paper: the vision PID plus a backlash inverse identified online from the
     PID's own correction (``vision-pid-ff``).
+:class:`BacklashObserver`, :class:`ObserverConfig`, :class:`ObserverPID`
+    Beyond the paper: a 1 kHz joint estimate from the motor commands and the 30 Hz
+    vision, and a 1 kHz PID on it (``vision-observer-pid``).
 """
 
 from endoservo.control.adaptive import AdaptiveFeedForwardConfig, AdaptiveFeedForwardPID
@@ -40,6 +43,7 @@ from endoservo.control.feedforward import (
     NoCompensation,
     fit_backlash,
 )
+from endoservo.control.observer import BacklashObserver, ObserverConfig, ObserverPID
 
 __all__ = [
     "ANTI_WINDUP",
@@ -48,12 +52,15 @@ __all__ = [
     "AdaptiveFeedForwardConfig",
     "AdaptiveFeedForwardPID",
     "BacklashModel",
+    "BacklashObserver",
     "Compensator",
     "FeedForwardConfig",
     "JointLimits",
     "ModelFeedForward",
     "MultiRateSchedule",
     "NoCompensation",
+    "ObserverConfig",
+    "ObserverPID",
     "PIDConfig",
     "VisionPID",
     "fit_backlash",

@@ -11,11 +11,15 @@ so an estimate delivered at tick k first acts on the command of tick k + 1. Betw
 ticks at which something is measured or delivered nothing depends on the plant, so the
 runner computes that segment's commands first and advances the plant through them in one
 ``plant.simulate`` call (one ``plant.step`` for a one-tick segment, as at 1 kHz): the same
-trajectory as tick by tick, without the per-step overhead of the Python API. The schedule
-(:func:`~endoservo.control.make_schedule`) fixes the capture ticks (every 33rd at 1 kHz /
-30 Hz) and the delivery ticks (capture + latency). The latency is either configured or, with
-``latency_s=None``, the estimator's measured wall time for each frame, capped one tick short
-of the next capture (an "overrun" is counted when the cap binds).
+trajectory as tick by tick, without the per-step overhead of the Python API. A compensator
+that reads the motors (``wants_motor_positions``, as vision-observer-pid's observer does)
+runs tick by tick: after each step it is handed the joint angles the motors' measured
+positions mean under ideal transmission (:func:`motor_joint_angles`), for the next
+command. The schedule (:func:`~endoservo.control.make_schedule`) fixes the capture ticks
+(every 33rd at 1 kHz / 30 Hz) and the delivery ticks (capture + latency). The latency is
+either configured or, with ``latency_s=None``, the estimator's measured wall time for each
+frame, capped one tick short of the next capture (an "overrun" is counted when the cap
+binds).
 
 The runner never passes true angles to the camera: a simulated camera reads the state of the
 plant it is attached to (:class:`~endoservo.experiments.sensors.SimulatedCamera`), as a
@@ -48,6 +52,8 @@ from endoservo.control import (
     ModelFeedForward,
     MultiRateSchedule,
     NoCompensation,
+    ObserverConfig,
+    ObserverPID,
     PIDConfig,
     VisionPID,
     fit_backlash,
@@ -70,6 +76,7 @@ from endoservo.experiments.sensors import (
 )
 from endoservo.experiments.trajectories import SineTrajectory, reference_sine
 from endoservo.io import read_json
+from endoservo.kinematics import KinematicsConfig, joint_from_motors_deg
 from endoservo.plant.config import PlantConfig
 from endoservo.plant.tsm import Plant, PlantReading, TendonSheathPlant
 
@@ -84,15 +91,18 @@ COMPENSATORS = (
     "encoder-pid-1khz",
     "model-ff",
     "vision-pid-ff",
+    "vision-observer-pid",
 )
 #: Compensators that measure the vision estimate / the encoder.
-VISION_COMPENSATORS = ("vision-pid", "vision-pid-ff")
+VISION_COMPENSATORS = ("vision-pid", "vision-pid-ff", "vision-observer-pid")
 ENCODER_COMPENSATORS = ("encoder-pid-30hz", "encoder-pid-1khz")
 #: Gains of the encoder-pid-1khz bound: a grid search on the ``paper`` plant (reference
 #: sine, bends 0/90/180/270, exact encoder at 1 kHz) over Kp ∈ {3, 10, 20}, Ki ∈ {20, 40,
 #: 100}/s and limit ∈ {20, 25}°, minimising the worst hysteresis size. With them the bound
 #: leaves 1.4-4.7° everywhere but θ2 at 270° (10.5°), against 3.2-15.4° with the 30 Hz gains.
 ENCODER_1KHZ_PID = PIDConfig(kp=(10.0, 10.0), ki=(40.0, 40.0), limit_deg=(25.0, 25.0))
+#: Gains of vision-observer-pid's 1 kHz PID (see :class:`ClosedLoopConfig`).
+OBSERVER_PID = PIDConfig(kp=(10.0, 10.0), ki=(40.0, 40.0), limit_deg=(25.0, 25.0))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -116,6 +126,9 @@ class ClosedLoopConfig:
     adaptive_ff
         The online-identified feed-forward of vision-pid-ff (beyond the paper), which uses
         ``pid`` for its PID part.
+    observer, observer_pid
+        The 1 kHz backlash observer of vision-observer-pid (beyond the paper) and the
+        gains of the PID it feeds at the control rate; default :data:`OBSERVER_PID`.
     control_rate_hz, vision_rate_hz
         Rates (Hz); the control rate must match the plant's dt.
     latency_s
@@ -137,6 +150,8 @@ class ClosedLoopConfig:
     encoder_pid_1khz: PIDConfig = field(default_factory=lambda: ENCODER_1KHZ_PID)
     feedforward: FeedForwardConfig = field(default_factory=FeedForwardConfig)
     adaptive_ff: AdaptiveFeedForwardConfig = field(default_factory=AdaptiveFeedForwardConfig)
+    observer: ObserverConfig = field(default_factory=ObserverConfig)
+    observer_pid: PIDConfig = field(default_factory=lambda: OBSERVER_PID)
     control_rate_hz: float = 1000.0
     vision_rate_hz: float = 30.0
     latency_s: float | None = 0.010
@@ -159,6 +174,10 @@ class ClosedLoopConfig:
             raise EndoservoError(
                 f"adaptive_ff={self.adaptive_ff!r} is not an AdaptiveFeedForwardConfig"
             )
+        if not isinstance(self.observer, ObserverConfig):
+            raise EndoservoError(f"observer={self.observer!r} is not an ObserverConfig")
+        if not isinstance(self.observer_pid, PIDConfig):
+            raise EndoservoError(f"observer_pid={self.observer_pid!r} is not a PIDConfig")
         if not isinstance(self.observe_vision, bool):
             raise EndoservoError(
                 f"observe_vision={self.observe_vision!r} is not a bool; valid: true or false"
@@ -186,6 +205,8 @@ class ClosedLoopConfig:
     def feedback_pid(self) -> PIDConfig | None:
         """The gains (and the limit on f) of the compensator; ``None`` for none / model-ff."""
         name = self.compensator
+        if name == "vision-observer-pid":
+            return self.observer_pid
         if name in VISION_COMPENSATORS:
             return self.pid
         if name == "encoder-pid-1khz":
@@ -219,7 +240,7 @@ class ClosedLoopConfig:
         """
         counts = {
             name: pid.n_joints
-            for name in ("pid", "encoder_pid", "encoder_pid_1khz")
+            for name in ("pid", "encoder_pid", "encoder_pid_1khz", "observer_pid")
             if (pid := getattr(self, name)) is not None
         }
         if self.feedforward.joint_limits is not None:
@@ -239,6 +260,8 @@ _NESTED_CONFIGS: dict[str, type] = {
     "encoder_pid_1khz": PIDConfig,
     "feedforward": FeedForwardConfig,
     "adaptive_ff": AdaptiveFeedForwardConfig,
+    "observer": ObserverConfig,
+    "observer_pid": PIDConfig,
 }
 
 
@@ -386,6 +409,20 @@ def checked_loop_config(
     return config
 
 
+def motor_joint_angles(
+    motor_deg: FloatArray, kinematics: KinematicsConfig | None
+) -> FloatArray | None:
+    """The joint angles (J,), deg, that motor positions (J, 2), deg, mean under ideal
+    transmission (Eq. 5-6 inverted); ``None`` without kinematics, for non-finite
+    positions (a plant without motors reports NaN) or where no joint angle matches."""
+    if kinematics is None or not np.isfinite(motor_deg).all():
+        return None
+    try:
+        return joint_from_motors_deg(motor_deg[:, 0], motor_deg[:, 1], kinematics)
+    except EndoservoError:
+        return None
+
+
 def build_compensator(
     config: ClosedLoopConfig, n_joints: int, *, plant_config: Any = None
 ) -> Compensator:
@@ -419,6 +456,8 @@ def build_compensator(
         )
     if name == "vision-pid-ff":
         return AdaptiveFeedForwardPID(pid, config.schedule(), config.adaptive_ff)
+    if name == "vision-observer-pid":
+        return ObserverPID(pid, config.schedule(), config.observer)
     return VisionPID(pid, config.schedule())
 
 
@@ -585,6 +624,8 @@ def run_closed_loop(
     )
     if comp.n_joints != n_j:
         raise EndoservoError(f"compensator has {comp.n_joints} joints; the plant has {n_j}")
+    sense = comp.sense if getattr(comp, "wants_motor_positions", False) else None  # type: ignore[attr-defined]
+    kinematics = getattr(getattr(plant, "config", None), "kinematics", None)
     vision = VisionSensor(camera, estimator, n_j) if has_vision else None  # type: ignore[arg-type]
     ctrl: MeasurementSource | None = None
     measurement = "none"
@@ -592,7 +633,7 @@ def run_closed_loop(
         ctrl, measurement = vision, "vision"
     elif name in ENCODER_COMPENSATORS:
         ctrl, measurement = EncoderSensor(), "encoder"
-    observer = (
+    recorder = (
         vision if (vision is not None and ctrl is not vision and config.observe_vision) else None
     )
     vis_sched = schedule if ctrl is vision else config.vision_schedule()
@@ -618,7 +659,7 @@ def run_closed_loop(
     ctrl_period = schedule.period_ticks
     next_ctrl = 0 if ctrl is not None else n_ticks
     vis_period = vis_sched.period_ticks
-    next_obs = 0 if observer is not None else n_ticks
+    next_obs = 0 if recorder is not None else n_ticks
     frame_index = 0
     pending_tick, pending, pending_capture = -1, None, -1
     accepted = rejected = overruns = 0
@@ -652,6 +693,8 @@ def run_closed_loop(
         # from the current state), which saves the per-step overhead of the Python API.
         end = min(next_ctrl, next_obs, pending_tick if pending_tick >= 0 else n_ticks,
                   n_ticks - 1)  # fmt: skip
+        if sense is not None:  # the next command reads this step's motor positions
+            end = k
         for i in range(k, end + 1):
             command(i, theta_d[i], theta_c[i])
             corr[i] = f_view
@@ -670,6 +713,8 @@ def run_closed_loop(
                 motor_deg=run.motor_deg[-1],
             )
         start, k = k, end
+        if sense is not None:
+            sense(k, motor_joint_angles(reading.motor_deg, kinematics))
         if k == next_ctrl:
             next_ctrl += ctrl_period
             if ctrl is vision:

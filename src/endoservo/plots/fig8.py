@@ -22,6 +22,7 @@ COLOURS = {
     "encoder-pid-30hz": "tab:olive",
     "model-ff": "tab:purple",
     "vision-pid-ff": "tab:orange",
+    "vision-observer-pid": "tab:cyan",
 }
 
 
