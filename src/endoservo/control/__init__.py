@@ -20,7 +20,7 @@ Public API
     Beyond the paper: the vision PID plus a backlash inverse identified online from the
     PID's own correction (``vision-pid-ff``).
 :class:`BacklashObserver`, :class:`ObserverConfig`, :class:`ObserverPID`
-    Beyond the paper: a 1 kHz joint estimate from the motor commands and the 30 Hz
+    Beyond the paper: a 1 kHz joint estimate from the motors and the 30 Hz
     vision, and a 1 kHz PID on it (``vision-observer-pid``).
 """
 

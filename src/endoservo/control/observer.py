@@ -140,6 +140,15 @@ class ObserverConfig:
     max_coast_s
         How long the observer may run on its model alone (s) before the PID stops
         taking its estimate (module docstring).
+
+    Notes
+    -----
+    The defaults came from a coarse search on the ``paper`` plant, reference sine, bends
+    0/90/180/270, with the true angle plus white noise (θ1 0.8°, θ2 1.0°, two seeds) in
+    place of vision, not from Table II. ĝ is fixed by default (``initial_gain_std`` and
+    ``gain_walk`` 0): identified from 1.0 with σ = 0.2, it collapsed to 0.2-0.5 in the
+    first seconds of the loop, while ε̂ was still small, and made seven of the eight
+    cells worse.
     """
 
     initial_gain: float = 0.87
