@@ -146,8 +146,8 @@ def write_report(
             lines += [
                 "`vision-observer-pid` is beyond the paper: a PID at 1 kHz on a 1 kHz joint "
                 "estimate, a backlash model of the motors' positions whose offset and dead "
-                "zone a Kalman filter identifies online from the 30 Hz vision "
-                "(`endoservo.control.observer`).",
+                "zone a Kalman filter identifies online from the 30 Hz vision, plus that "
+                "dead zone's inverse as a feed-forward (`endoservo.control.observer`).",
                 "",
             ]
         lines += table2_lines(results["table2"], results.get("rmse_reduction", []))

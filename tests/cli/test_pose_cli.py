@@ -209,7 +209,7 @@ def test_run_quick_writes_the_documented_results_and_reuses_them(cache, tmp_path
     assert set(results["latency_ms"]) == {"p50", "p99"} and results["pose"]
     assert results["cached"] is False
     limits = {"vision-pid": 15.0, "encoder-pid-30hz": 15.0, "encoder-pid-1khz": 25.0,
-              "vision-pid-ff": 40.0, "vision-observer-pid": 25.0}  # fmt: skip
+              "vision-pid-ff": 40.0, "vision-observer-pid": 40.0}  # fmt: skip
     for r in results["table2"]:  # the safety claim, over a whole run
         if r["compensator"] in limits:
             assert r["max_abs_correction_deg"] <= limits[r["compensator"]] + 1e-9

@@ -182,6 +182,25 @@ def test_the_pid_acts_every_tick_on_the_estimate() -> None:
     assert out[0] == pytest.approx(1.0 + 2.0 * (1.0 - 0.8), abs=EXACT)
 
 
+def test_the_feed_forward_is_the_observers_half_width_times_a_smooth_sign() -> None:
+    """No vision, so f = 0: θ_c = θ_d + ε̂·tanh(θ̇_d / v_s), clipped to ±limit_deg."""
+    cfg = dataclasses.replace(FROZEN, feedforward_velocity_deg_s=10.0)
+    c = ObserverPID(_pid(), SCHEDULE, cfg)
+    sigma = np.tanh(1.0)  # θ̇_d = 0.01 deg per 1 ms tick = 10 deg/s = v_s
+    for k in range(1, 4):
+        d = np.array([0.01 * k, -0.01 * k])
+        out = c.command(k, d)
+        np.testing.assert_allclose(out, d + np.array([5.0 * sigma, -5.0 * sigma]), atol=EXACT)
+        np.testing.assert_allclose(c.correction_deg, out - d, atol=EXACT)
+    assert (c.pid_correction_deg == 0.0).all()
+    clipped = ObserverPID(_pid(), SCHEDULE, dataclasses.replace(cfg, limit_deg=2.0))
+    clipped.command(0, np.zeros(2))
+    np.testing.assert_allclose(clipped.command(1, np.array([0.01, 0.0])), [2.01, 0.0], atol=EXACT)
+    off = ObserverPID(_pid(), SCHEDULE, dataclasses.replace(cfg, feedforward_velocity_deg_s=None))
+    off.command(0, np.zeros(2))
+    np.testing.assert_allclose(off.command(1, np.array([0.01, 0.0])), [0.01, 0.0], atol=EXACT)
+
+
 def test_estimates_it_must_reject() -> None:
     c = ObserverPID(_pid(), SCHEDULE)
     d = np.zeros(2)
@@ -196,10 +215,12 @@ def test_estimates_it_must_reject() -> None:
 
 
 def test_limits_hold_and_nan_never_gets_out() -> None:
-    """Wild, missing and NaN estimates and a NaN master: every command is finite and
-    |θ_c − θ_d| stays within the limit wherever θ_d is finite."""
+    """Wild, missing and NaN estimates and a NaN master: every command is finite,
+    |θ_c − θ_d| stays within the total limit wherever θ_d is finite, and |f| within its
+    own clamp."""
     rng = np.random.default_rng(0)
-    c = ObserverPID(_pid(limit_deg=10.0), SCHEDULE)
+    cfg = ObserverConfig(limit_deg=12.0)
+    c = ObserverPID(_pid(limit_deg=10.0), SCHEDULE, cfg)
     cmds = sine_commands(6000, 40.0)
     for k, d in enumerate(cmds):
         d = d.copy()
@@ -208,7 +229,8 @@ def test_limits_hold_and_nan_never_gets_out() -> None:
         out = c.command(k, d)
         assert np.isfinite(out).all()
         ok = np.isfinite(d)
-        assert (np.abs(out[ok] - d[ok]) <= 10.0 + 1e-9).all()
+        assert (np.abs(out[ok] - d[ok]) <= 12.0 + 1e-9).all()
+        assert (np.abs(c.pid_correction_deg) <= 10.0).all()
         if k % 33 == 10:
             m = [None, np.array([np.nan, 1.0]), rng.normal(0, 60, 2)][k % 3]
             c.update(k, np.nan_to_num(d), m, 1.0, captured_tick=k - 10)
@@ -244,6 +266,8 @@ def test_without_vision_the_correction_decays_to_the_open_loop() -> None:
         ({"bias_walk_deg": -1.0}, r"bias_walk_deg=-1.0 deg is out of range"),
         ({"motor_speed_deg_s": 0.0}, r"motor_speed_deg_s=0.0 deg/s is out of range"),
         ({"max_coast_s": float("nan")}, r"max_coast_s=nan"),
+        ({"feedforward_velocity_deg_s": 0.0}, r"feedforward_velocity_deg_s=0.0 deg/s is out"),
+        ({"limit_deg": -1.0}, r"limit_deg=-1.0 deg is out of range"),
     ],
 )
 def test_bad_config_is_named(kw: dict, match: str) -> None:

@@ -127,7 +127,10 @@ def test_every_run_stays_finite_and_within_the_correction_limit(runs):
         assert np.isfinite(res.motor_deg).all(), name
         assert (np.abs(res.theta_c_deg) <= 90.0).all(), name
         pid = res.config.feedback_pid()
-        if pid is not None:
+        if name == "vision-observer-pid":  # f + the feed-forward, within the total limit
+            limit = res.config.observer.limit_deg
+            assert (np.abs(res.correction_deg) <= limit + 1e-12).all(), name
+        elif pid is not None:
             assert (np.abs(res.correction_deg) <= np.array(pid.limit_deg) + 1e-12).all(), name
         elif name == "none":
             assert (res.correction_deg == 0.0).all()

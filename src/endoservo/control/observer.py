@@ -44,9 +44,14 @@ frame.
 
 The compensator (:class:`ObserverPID`, ``vision-observer-pid``). The PID of
 :class:`~endoservo.control.VisionPID` runs every control tick on θ̃ instead of every
-frame on θ̂, with its own (1 kHz) gains, clamp and anti-windup::
+frame on θ̂, with its own (1 kHz) gains, clamp and anti-windup, and the observer's ε̂
+also feeds a backlash inverse, as vision-pid-ff's online-identified one does::
 
-    θ_c = θ_d + f(θ_d − θ̃),   f updated at 1 kHz, |f| <= limit
+    θ_c = θ_d + clip(f(θ_d − θ̃) + ε̂·tanh(θ̇_d / v_s), ±limit),   f at 1 kHz, |f| <= its clamp
+
+The smooth sign starts the swing across the dead zone while the master decelerates,
+before the reversal, so that the motors need not wait for the error; the PID corrects
+what the inverse misses, on an estimate that sees the dead zone as the motors cross it.
 
 Vision loss. A rejected estimate (missing, not finite, below the confidence threshold,
 or no newer than the last accepted one) corrects nothing, and the observer coasts on
@@ -73,6 +78,7 @@ from endoservo.control.compensator import (
     PIDConfig,
     VisionPID,
     check_theta_d,
+    clamp_command,
     make_schedule,
 )
 from endoservo.errors import EndoservoError, check_range
@@ -140,6 +146,14 @@ class ObserverConfig:
     max_coast_s
         How long the observer may run on its model alone (s) before the PID stops
         taking its estimate (module docstring).
+    feedforward_velocity_deg_s
+        v_s of the compensator's backlash feed-forward ε̂·tanh(θ̇_d / v_s) (deg/s), which
+        starts the swing across the dead zone while the master decelerates, before the
+        reversal (as vision-pid-ff's does, with the observer's ε̂); ``None``: no
+        feed-forward, the PID alone.
+    limit_deg
+        The clamp on the total correction |f + ε̂·tanh(θ̇_d / v_s)| (deg); the PID's f
+        keeps its own clamp too.
 
     Notes
     -----
@@ -148,7 +162,9 @@ class ObserverConfig:
     place of vision, not from Table II. ĝ is fixed by default (``initial_gain_std`` and
     ``gain_walk`` 0): identified from 1.0 with σ = 0.2, it collapsed to 0.2-0.5 in the
     first seconds of the loop, while ε̂ was still small, and made seven of the eight
-    cells worse.
+    cells worse. The feed-forward (v_s = 20 °/s, total within ±40°) took that search's
+    worst cell from 13.2-13.3° to 9.0-9.1°, with f clamped to ±15°
+    (:data:`~endoservo.experiments.closed_loop.OBSERVER_PID`).
     """
 
     initial_gain: float = 0.87
@@ -166,6 +182,8 @@ class ObserverConfig:
     measured_motors: bool = True
     motor_speed_deg_s: float | None = 120.0
     max_coast_s: float = 0.5
+    feedforward_velocity_deg_s: float | None = 20.0
+    limit_deg: float = 40.0
 
     def __post_init__(self) -> None:
         check_range("initial_gain", self.initial_gain, MIN_GAIN, MAX_GAIN)
@@ -192,6 +210,15 @@ class ObserverConfig:
         if self.motor_speed_deg_s is not None:
             check_range("motor_speed_deg_s", self.motor_speed_deg_s, 1.0, 1e5, " deg/s")
         check_range("max_coast_s", self.max_coast_s, 0.0, 60.0, " s")
+        if self.feedforward_velocity_deg_s is not None:
+            check_range(
+                "feedforward_velocity_deg_s",
+                self.feedforward_velocity_deg_s,
+                0.01,
+                1000.0,
+                " deg/s",
+            )
+        check_range("limit_deg", self.limit_deg, 0.0, 2 * HARD_LIMIT_DEG, " deg")
 
 
 class BacklashObserver:
@@ -395,8 +422,19 @@ class ObserverPID:
         self.observer = BacklashObserver(self.config, pid.n_joints, schedule.dt_s)
         self._min_conf = pid.min_confidence
         self._coast_ticks = round(self.config.max_coast_s * rate)
-        self._last_cmd = np.zeros(pid.n_joints)
-        self._motor = np.zeros(pid.n_joints)
+        n = pid.n_joints
+        limits = pid.command_limits()
+        self._lo, self._hi = np.array(limits.low_deg), np.array(limits.high_deg)
+        vs = self.config.feedforward_velocity_deg_s
+        self._inv_vs_dt = 0.0 if vs is None else 1.0 / (vs * schedule.dt_s)
+        self._limit = self.config.limit_deg
+        self._last_cmd = np.zeros(n)
+        self._motor = np.zeros(n)
+        self._prev_d = np.zeros(n)
+        self._sigma = np.zeros(n)
+        self._total = np.zeros(n)
+        self._total_view = self._total.view()
+        self._total_view.flags.writeable = False
         self.reset()
 
     @property
@@ -421,6 +459,11 @@ class ObserverPID:
 
     @property
     def correction_deg(self) -> FloatArray:
+        """The total correction f + ε̂·σ of the last command (J,), deg (read-only view)."""
+        return self._total_view
+
+    @property
+    def pid_correction_deg(self) -> FloatArray:
         """The PID's correction f (J,), deg (read-only view)."""
         return self.pid.correction_deg
 
@@ -428,7 +471,10 @@ class ObserverPID:
         """PID and observer reset, at rest at θ_c = 0, no estimate accepted yet."""
         self.pid.reset()
         self.observer.reset()
-        self._last_cmd[:] = 0.0
+        self._last_cmd[:] = np.clip(0.0, self._lo, self._hi)
+        self._prev_d[:] = 0.0
+        self._sigma[:] = 0.0
+        self._total[:] = 0.0
         self._has_motor = False
         self._last_capture: int | None = None
         self.accepted = 0
@@ -471,7 +517,9 @@ class ObserverPID:
     def command(
         self, tick: int, theta_d_deg: FloatArray, out: FloatArray | None = None
     ) -> FloatArray:
-        """θ_c = θ_d + f(θ_d − θ̃), with f updated this tick; clamped, never NaN."""
+        """θ_c = θ_d + clip(f(θ_d − θ̃) + ε̂·σ(θ̇_d), ±limit), with f updated this tick,
+        clamped to the joint limits and never NaN (a non-finite θ_d joint takes σ = 0 and
+        its last command, or its joint limit for ±inf, as :meth:`VisionPID.command`)."""
         motor = self._motor if self._has_motor else None
         self._has_motor = False  # a measurement is used once
         estimate = self.observer.predict(tick, self._last_cmd, motor)
@@ -480,6 +528,17 @@ class ObserverPID:
             self.pid.update(tick, theta_d_deg, estimate, 1.0)
         else:  # no vision yet, or lost for too long: hold f and let it decay
             self.pid.update(tick, theta_d_deg, None, 0.0)
-        out = self.pid.command(tick, theta_d_deg, out)
-        self._last_cmd[:] = out
+        d = np.asarray(theta_d_deg, dtype=np.float64)
+        sigma, total = self._sigma, self._total
+        finite = np.isfinite(d)
+        np.subtract(np.where(finite, d, self._prev_d), self._prev_d, out=sigma)
+        self._prev_d[finite] = d[finite]
+        np.tanh(sigma * self._inv_vs_dt, out=sigma)  # 0 without a feed-forward
+        np.multiply(self.observer.half_width_deg, sigma, out=total)
+        total += self.pid.correction_deg
+        np.clip(total, -self._limit, self._limit, out=total)
+        if out is None:
+            out = np.empty(self.n_joints)
+        np.add(d, total, out=out)
+        out = clamp_command(out, self._lo, self._hi, self._last_cmd)
         return out

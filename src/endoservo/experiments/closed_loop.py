@@ -101,8 +101,11 @@ ENCODER_COMPENSATORS = ("encoder-pid-30hz", "encoder-pid-1khz")
 #: 100}/s and limit ∈ {20, 25}°, minimising the worst hysteresis size. With them the bound
 #: leaves 1.4-4.7° everywhere but θ2 at 270° (10.5°), against 3.2-15.4° with the 30 Hz gains.
 ENCODER_1KHZ_PID = PIDConfig(kp=(10.0, 10.0), ki=(40.0, 40.0), limit_deg=(25.0, 25.0))
-#: Gains of vision-observer-pid's 1 kHz PID (see :class:`ClosedLoopConfig`).
-OBSERVER_PID = PIDConfig(kp=(10.0, 10.0), ki=(40.0, 40.0), limit_deg=(25.0, 25.0))
+#: Gains of vision-observer-pid's 1 kHz PID: the encoder-pid-1khz bound's, with vision-pid's
+#: ±15° clamp on f (its feed-forward adds up to ε̂; the total is clamped to ±40°). With the
+#: bound's 20-25° clamp the feed-forward overshoots: θ1 at 270° keeps 13-15° (the true angle
+#: plus white noise in place of vision, two seeds), against 6.6-7.6° with 15°.
+OBSERVER_PID = PIDConfig(kp=(10.0, 10.0), ki=(40.0, 40.0), limit_deg=(15.0, 15.0))
 
 
 @dataclass(frozen=True, kw_only=True)
