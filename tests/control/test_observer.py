@@ -183,9 +183,11 @@ def test_the_pid_acts_every_tick_on_the_estimate() -> None:
 
 
 def test_the_feed_forward_is_the_observers_half_width_times_a_smooth_sign() -> None:
-    """No vision, so f = 0: θ_c = θ_d + ε̂·tanh(θ̇_d / v_s), clipped to ±limit_deg."""
+    """No vision, so f = 0, and no hold decay: θ_c = θ_d + ε̂·tanh(θ̇_d / v_s), clipped to
+    ±limit_deg."""
     cfg = dataclasses.replace(FROZEN, feedforward_velocity_deg_s=10.0)
-    c = ObserverPID(_pid(), SCHEDULE, cfg)
+    pid = dataclasses.replace(_pid(), hold_decay_s=None)
+    c = ObserverPID(pid, SCHEDULE, cfg)
     sigma = np.tanh(1.0)  # θ̇_d = 0.01 deg per 1 ms tick = 10 deg/s = v_s
     for k in range(1, 4):
         d = np.array([0.01 * k, -0.01 * k])
@@ -193,10 +195,10 @@ def test_the_feed_forward_is_the_observers_half_width_times_a_smooth_sign() -> N
         np.testing.assert_allclose(out, d + np.array([5.0 * sigma, -5.0 * sigma]), atol=EXACT)
         np.testing.assert_allclose(c.correction_deg, out - d, atol=EXACT)
     assert (c.pid_correction_deg == 0.0).all()
-    clipped = ObserverPID(_pid(), SCHEDULE, dataclasses.replace(cfg, limit_deg=2.0))
+    clipped = ObserverPID(pid, SCHEDULE, dataclasses.replace(cfg, limit_deg=2.0))
     clipped.command(0, np.zeros(2))
     np.testing.assert_allclose(clipped.command(1, np.array([0.01, 0.0])), [2.01, 0.0], atol=EXACT)
-    off = ObserverPID(_pid(), SCHEDULE, dataclasses.replace(cfg, feedforward_velocity_deg_s=None))
+    off = ObserverPID(pid, SCHEDULE, dataclasses.replace(cfg, feedforward_velocity_deg_s=None))
     off.command(0, np.zeros(2))
     np.testing.assert_allclose(off.command(1, np.array([0.01, 0.0])), [0.01, 0.0], atol=EXACT)
 
@@ -252,6 +254,25 @@ def test_without_vision_the_correction_decays_to_the_open_loop() -> None:
     for k in range(200, 200 + 100 + 1000):  # 0.1 s of coasting, then 5 decay times
         c.command(k, d)
     assert np.abs(c.correction_deg).max() < f_then * np.exp(-4.5)
+
+
+def test_a_long_outage_decays_the_feed_forward_too() -> None:
+    """The feed-forward ε̂·σ decays with f once the observer has coasted max_coast_s, so
+    that a moving master returns to the open loop; the next estimate restores it."""
+    cfg = dataclasses.replace(FROZEN, feedforward_velocity_deg_s=10.0, max_coast_s=0.1)
+    pid = dataclasses.replace(_pid(), hold_decay_s=0.2)
+    c = ObserverPID(pid, SCHEDULE, cfg)
+    ramp = np.array([0.01, -0.01])  # 10 deg/s per tick of 1 ms: σ = ±tanh(1)
+    c.command(0, np.zeros(2))
+    c.update(0, np.zeros(2), np.zeros(2), 1.0, captured_tick=0)
+    for k in range(1, 1400):  # 0.1 s of coasting, then 6.5 decay times
+        c.command(k, k * ramp)
+    ff = np.abs(c.correction_deg - c.pid_correction_deg)
+    assert (ff < 5.0 * np.tanh(1.0) * np.exp(-6.0)).all(), ff
+    assert c.update(1400, 1400 * ramp, np.zeros(2), 1.0, captured_tick=1399)
+    c.command(1400, 1400 * ramp)
+    ff = c.correction_deg - c.pid_correction_deg
+    np.testing.assert_allclose(np.abs(ff), 5.0 * np.tanh(1.0), rtol=1e-9)
 
 
 @pytest.mark.parametrize(

@@ -56,8 +56,9 @@ what the inverse misses, on an estimate that sees the dead zone as the motors cr
 Vision loss. A rejected estimate (missing, not finite, below the confidence threshold,
 or no newer than the last accepted one) corrects nothing, and the observer coasts on
 its model. After ``max_coast_s`` without an accepted estimate the PID stops taking θ̃ and
-holds f, decayed towards 0 by its hold decay, as vision-pid does: a long outage returns
-to the open loop, not to a model that may have drifted. NaN never reaches the state: a
+holds f, decayed towards 0 by its hold decay, as vision-pid does, and the feed-forward
+decays with it: a long outage returns to the open loop, not to a model that may have
+drifted. The next accepted estimate restores the feed-forward. NaN never reaches the state: a
 non-finite command (which :func:`~endoservo.control.compensator.clamp_command`
 prevents) is refused, and a non-finite estimate or motor position is not used.
 
@@ -475,6 +476,8 @@ class ObserverPID:
         self._prev_d[:] = 0.0
         self._sigma[:] = 0.0
         self._total[:] = 0.0
+        #: What is left of the feed-forward after a long vision outage (1 with vision).
+        self._ff_scale = 1.0
         self._has_motor = False
         self._last_capture: int | None = None
         self.accepted = 0
@@ -509,6 +512,7 @@ class ObserverPID:
         )
         if ok:
             self._last_capture = sample
+            self._ff_scale = 1.0
             self.accepted += 1
         else:
             self.rejected += 1
@@ -526,8 +530,9 @@ class ObserverPID:
         last = self._last_capture
         if last is not None and tick - last <= self._coast_ticks:
             self.pid.update(tick, theta_d_deg, estimate, 1.0)
-        else:  # no vision yet, or lost for too long: hold f and let it decay
+        else:  # no vision yet, or lost for too long: hold f and let it decay, and ε̂·σ too
             self.pid.update(tick, theta_d_deg, None, 0.0)
+            self._ff_scale *= self.pid.last_hold_decay
         d = np.asarray(theta_d_deg, dtype=np.float64)
         sigma, total = self._sigma, self._total
         finite = np.isfinite(d)
@@ -535,6 +540,7 @@ class ObserverPID:
         self._prev_d[finite] = d[finite]
         np.tanh(sigma * self._inv_vs_dt, out=sigma)  # 0 without a feed-forward
         np.multiply(self.observer.half_width_deg, sigma, out=total)
+        total *= self._ff_scale
         total += self.pid.correction_deg
         np.clip(total, -self._limit, self._limit, out=total)
         if out is None:
