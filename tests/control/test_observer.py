@@ -44,11 +44,9 @@ def sine_commands(n_ticks: int, amplitude_deg: float = 30.0) -> np.ndarray:
                             0.7 * amplitude_deg * np.cos(2 * np.pi * 0.3 * t)])  # fmt: skip
 
 
-def test_the_prediction_is_the_play_operator_on_the_previous_command() -> None:
-    """With instant motors, θ̃_k = g·play_ε(θ_c[0..k−1]) + b: BacklashModel.predict on the
-    commands delayed by one tick."""
-    cmds = sine_commands(3000)
-    obs = BacklashObserver(FROZEN, 2, DT_S)
+def predictions_and_play(obs: BacklashObserver, cmds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The observer's predictions on ``cmds`` (T, 2), each from the previous command, and
+    FROZEN's play operator (BacklashModel.predict) on the same commands delayed a tick."""
     prev = np.zeros(2)
     got = np.empty_like(cmds)
     for k, c in enumerate(cmds):
@@ -56,7 +54,15 @@ def test_the_prediction_is_the_play_operator_on_the_previous_command() -> None:
         prev = c
     delayed = np.vstack([np.zeros((1, 2)), cmds[:-1]])
     model = BacklashModel(gain=(0.8, 0.8), half_width_deg=(5.0, 5.0), offset_deg=(0.0, 0.0))
-    np.testing.assert_allclose(got, model.predict(delayed), atol=EXACT)
+    return got, model.predict(delayed)
+
+
+def test_the_prediction_is_the_play_operator_on_the_previous_command() -> None:
+    """With instant motors, θ̃_k = g·play_ε(θ_c[0..k−1]) + b: BacklashModel.predict on the
+    commands delayed by one tick."""
+    cmds = sine_commands(3000)
+    got, want = predictions_and_play(BacklashObserver(FROZEN, 2, DT_S), cmds)
+    np.testing.assert_allclose(got, want, atol=EXACT)
 
 
 def test_with_a_lag_the_prediction_is_the_play_output_low_passed() -> None:
@@ -64,15 +70,9 @@ def test_with_a_lag_the_prediction_is_the_play_output_low_passed() -> None:
     tau_s = 0.05
     cmds = sine_commands(3000)
     obs = BacklashObserver(dataclasses.replace(FROZEN, lag_s=tau_s), 2, DT_S)
-    prev = np.zeros(2)
-    got = np.empty_like(cmds)
-    for k, c in enumerate(cmds):
-        got[k] = obs.predict(k, prev)
-        prev = c
-    delayed = np.vstack([np.zeros((1, 2)), cmds[:-1]])
-    model = BacklashModel(gain=(0.8, 0.8), half_width_deg=(5.0, 5.0), offset_deg=(0.0, 0.0))
+    got, play = predictions_and_play(obs, cmds)
     alpha = DT_S / (tau_s + DT_S)
-    want = lfilter([alpha], [1.0, alpha - 1.0], model.predict(delayed), axis=0)
+    want = lfilter([alpha], [1.0, alpha - 1.0], play, axis=0)
     np.testing.assert_allclose(got, want, atol=1e-9)
 
 

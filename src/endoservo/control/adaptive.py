@@ -109,6 +109,25 @@ class AdaptiveFeedForwardConfig:
         check_range("limit_deg", self.limit_deg, 0.0, 2 * HARD_LIMIT_DEG, " deg")
 
 
+def smooth_direction(
+    theta_d_deg: FloatArray, prev_deg: FloatArray, inv_vs_dt: float, out: FloatArray
+) -> FloatArray:
+    """σ = tanh(θ̇_d / v_s) per joint (J,), written into ``out``, with θ̇_d the backward
+    difference of θ_d (deg) from ``prev_deg`` and ``inv_vs_dt`` = 1 / (v_s·dt); updates
+    ``prev_deg`` to θ_d. A non-finite θ_d joint takes σ = 0 and keeps its last θ_d."""
+    finite = np.isfinite(theta_d_deg)
+    if finite.all():
+        np.subtract(theta_d_deg, prev_deg, out=out)
+        out *= inv_vs_dt
+        np.tanh(out, out=out)
+        prev_deg[:] = theta_d_deg
+    else:  # a NaN master joint: σ = 0 there (no feed-forward), its last θ_d kept
+        v = np.where(finite, theta_d_deg, prev_deg) - prev_deg
+        np.tanh(v * inv_vs_dt, out=out)
+        prev_deg[finite] = theta_d_deg[finite]
+    return out
+
+
 class AdaptiveFeedForwardPID:
     """``vision-pid-ff``: the paper's multi-rate PID plus an adaptive backlash inverse.
 
@@ -219,17 +238,7 @@ class AdaptiveFeedForwardPID:
             out = np.empty(self.n_joints)
         d = np.asarray(theta_d_deg, dtype=np.float64)
         self.pid.advance(d)  # the PID's tick (between_frames="reevaluate"; else nothing)
-        finite = np.isfinite(d)
-        sigma = self._sigma
-        if finite.all():
-            np.subtract(d, self._prev, out=sigma)
-            sigma *= self._inv_vs_dt
-            np.tanh(sigma, out=sigma)
-            self._prev[:] = d
-        else:  # a NaN master joint: σ = 0 there (no feed-forward), its last θ_d kept
-            v = np.where(finite, d, self._prev) - self._prev
-            np.tanh(v * self._inv_vs_dt, out=sigma)
-            self._prev[finite] = d[finite]
+        sigma = smooth_direction(d, self._prev, self._inv_vs_dt, self._sigma)
         total = self._total
         np.multiply(self._eps, sigma, out=total)
         total += self.pid.correction_deg

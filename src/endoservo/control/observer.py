@@ -73,6 +73,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from endoservo.control.adaptive import smooth_direction
 from endoservo.control.compensator import (
     HARD_LIMIT_DEG,
     MultiRateSchedule,
@@ -534,11 +535,9 @@ class ObserverPID:
             self.pid.update(tick, theta_d_deg, None, 0.0)
             self._ff_scale *= self.pid.last_hold_decay
         d = np.asarray(theta_d_deg, dtype=np.float64)
-        sigma, total = self._sigma, self._total
-        finite = np.isfinite(d)
-        np.subtract(np.where(finite, d, self._prev_d), self._prev_d, out=sigma)
-        self._prev_d[finite] = d[finite]
-        np.tanh(sigma * self._inv_vs_dt, out=sigma)  # 0 without a feed-forward
+        total = self._total
+        # σ = tanh(θ̇_d / v_s); 0 without a feed-forward (1 / (v_s·dt) = 0)
+        sigma = smooth_direction(d, self._prev_d, self._inv_vs_dt, self._sigma)
         np.multiply(self.observer.half_width_deg, sigma, out=total)
         total *= self._ff_scale
         total += self.pid.correction_deg
