@@ -128,6 +128,75 @@ def smooth_direction(
     return out
 
 
+class BacklashFeedForward:
+    """The command law that vision-pid-ff and vision-observer-pid share, per joint::
+
+        θ_c = θ_d + clip(f + s·ε̂·σ(θ̇_d), ±limit),   σ = tanh(θ̇_d / v_s)
+
+    clamped to the joint limits and never NaN (:func:`smooth_direction` gives a
+    non-finite θ_d joint σ = 0, and :func:`~endoservo.control.compensator.clamp_command`
+    its last command, or its joint limit for ±inf). f is the caller's PID correction, ε̂
+    its backlash half-width and s a scale in [0, 1] (1 but while vision is lost).
+
+    Parameters
+    ----------
+    pid
+        The PID's config: its joint limits clamp the command.
+    dt_s
+        Control period (s).
+    velocity_scale_deg_s
+        v_s (deg/s); ``None``: σ = 0, no feed-forward.
+    limit_deg
+        The clamp on the total correction (deg).
+    """
+
+    def __init__(
+        self, pid: PIDConfig, dt_s: float, velocity_scale_deg_s: float | None, limit_deg: float
+    ) -> None:
+        n = pid.n_joints
+        limits = pid.command_limits()
+        self._lo, self._hi = np.array(limits.low_deg), np.array(limits.high_deg)
+        vs = velocity_scale_deg_s
+        self._inv_vs_dt = 0.0 if vs is None else 1.0 / (vs * dt_s)
+        self._limit = limit_deg
+        #: σ of the last command (J,).
+        self.sigma = np.zeros(n)
+        #: The last command θ_c (J,), deg (what a NaN θ_d joint falls back to).
+        self.last_command_deg = np.zeros(n)
+        self._prev = np.zeros(n)
+        self._total = np.zeros(n)
+        #: The total correction of the last command (J,), deg (a read-only view).
+        self.correction_deg = self._total.view()
+        self.correction_deg.flags.writeable = False
+        self.reset()
+
+    def reset(self) -> None:
+        """The master at rest at θ_d = 0, θ_c = 0 (within the joint limits)."""
+        self.sigma[:] = 0.0
+        self._prev[:] = 0.0
+        self._total[:] = 0.0
+        self.last_command_deg[:] = np.clip(0.0, self._lo, self._hi)
+
+    def command(
+        self,
+        theta_d_deg: FloatArray,
+        half_width_deg: FloatArray,
+        pid_correction_deg: FloatArray,
+        out: FloatArray,
+        scale: float = 1.0,
+    ) -> FloatArray:
+        """θ_c (J,), deg, written into ``out``, for θ_d, ε̂ and f (each (J,), deg)."""
+        sigma = smooth_direction(theta_d_deg, self._prev, self._inv_vs_dt, self.sigma)
+        total = self._total
+        np.multiply(half_width_deg, sigma, out=total)
+        if scale != 1.0:
+            total *= scale
+        total += pid_correction_deg
+        np.clip(total, -self._limit, self._limit, out=total)
+        np.add(theta_d_deg, total, out=out)
+        return clamp_command(out, self._lo, self._hi, self.last_command_deg)
+
+
 class AdaptiveFeedForwardPID:
     """``vision-pid-ff``: the paper's multi-rate PID plus an adaptive backlash inverse.
 
@@ -157,21 +226,12 @@ class AdaptiveFeedForwardPID:
         if not isinstance(self.config, AdaptiveFeedForwardConfig):
             raise EndoservoError(f"config={config!r} is not an AdaptiveFeedForwardConfig")
         self.pid = VisionPID(pid, schedule)
-        n = pid.n_joints
-        limits = pid.command_limits()
-        self._lo, self._hi = np.array(limits.low_deg), np.array(limits.high_deg)
         cfg = self.config
         self._gamma = cfg.adaptation_rate_per_s
-        self._inv_vs_dt = 1.0 / (cfg.velocity_scale_deg_s * schedule.dt_s)
         self._eps_max = cfg.max_half_width_deg
-        self._limit = cfg.limit_deg
-        self._eps = np.zeros(n)
-        self._sigma = np.zeros(n)
-        self._prev = np.zeros(n)
-        self._last_cmd = np.zeros(n)
-        self._total = np.zeros(n)
-        self._total_view = self._total.view()
-        self._total_view.flags.writeable = False
+        self._eps = np.zeros(pid.n_joints)
+        self._law = BacklashFeedForward(pid, schedule.dt_s, cfg.velocity_scale_deg_s,
+                                        cfg.limit_deg)  # fmt: skip
         self.reset()
 
     @property
@@ -182,7 +242,7 @@ class AdaptiveFeedForwardPID:
     @property
     def correction_deg(self) -> FloatArray:
         """The total correction f + ε̂·σ of the last command (J,), deg (read-only view)."""
-        return self._total_view
+        return self._law.correction_deg
 
     @property
     def pid_correction_deg(self) -> FloatArray:
@@ -198,10 +258,7 @@ class AdaptiveFeedForwardPID:
         """PID reset, ε̂ back to its initial value, master at rest at θ_d = 0."""
         self.pid.reset()
         self._eps[:] = self.config.initial_half_width_deg
-        self._sigma[:] = 0.0
-        self._prev[:] = 0.0
-        self._total[:] = 0.0
-        self._last_cmd[:] = np.clip(0.0, self._lo, self._hi)
+        self._law.reset()
 
     def update(
         self,
@@ -225,7 +282,7 @@ class AdaptiveFeedForwardPID:
                           captured_tick=captured_tick):  # fmt: skip
             self._eps *= pid.last_hold_decay  # the decay the PID gave f
             return False
-        step = self._gamma * pid.last_interval_s * pid.correction_deg * self._sigma
+        step = self._gamma * pid.last_interval_s * pid.correction_deg * self._law.sigma
         np.clip(self._eps + step, 0.0, self._eps_max, out=self._eps)
         return True
 
@@ -238,10 +295,4 @@ class AdaptiveFeedForwardPID:
             out = np.empty(self.n_joints)
         d = np.asarray(theta_d_deg, dtype=np.float64)
         self.pid.advance(d)  # the PID's tick (between_frames="reevaluate"; else nothing)
-        sigma = smooth_direction(d, self._prev, self._inv_vs_dt, self._sigma)
-        total = self._total
-        np.multiply(self._eps, sigma, out=total)
-        total += self.pid.correction_deg
-        np.clip(total, -self._limit, self._limit, out=total)
-        np.add(d, total, out=out)
-        return clamp_command(out, self._lo, self._hi, self._last_cmd)
+        return self._law.command(d, self._eps, self.pid.correction_deg, out)

@@ -73,14 +73,13 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from endoservo.control.adaptive import smooth_direction
+from endoservo.control.adaptive import BacklashFeedForward
 from endoservo.control.compensator import (
     HARD_LIMIT_DEG,
     MultiRateSchedule,
     PIDConfig,
     VisionPID,
     check_theta_d,
-    clamp_command,
     make_schedule,
 )
 from endoservo.errors import EndoservoError, check_range
@@ -424,19 +423,10 @@ class ObserverPID:
         self.observer = BacklashObserver(self.config, pid.n_joints, schedule.dt_s)
         self._min_conf = pid.min_confidence
         self._coast_ticks = round(self.config.max_coast_s * rate)
-        n = pid.n_joints
-        limits = pid.command_limits()
-        self._lo, self._hi = np.array(limits.low_deg), np.array(limits.high_deg)
-        vs = self.config.feedforward_velocity_deg_s
-        self._inv_vs_dt = 0.0 if vs is None else 1.0 / (vs * schedule.dt_s)
-        self._limit = self.config.limit_deg
-        self._last_cmd = np.zeros(n)
-        self._motor = np.zeros(n)
-        self._prev_d = np.zeros(n)
-        self._sigma = np.zeros(n)
-        self._total = np.zeros(n)
-        self._total_view = self._total.view()
-        self._total_view.flags.writeable = False
+        self._law = BacklashFeedForward(pid, schedule.dt_s,
+                                        self.config.feedforward_velocity_deg_s,
+                                        self.config.limit_deg)  # fmt: skip
+        self._motor = np.zeros(pid.n_joints)
         self.reset()
 
     @property
@@ -462,7 +452,7 @@ class ObserverPID:
     @property
     def correction_deg(self) -> FloatArray:
         """The total correction f + ε̂·σ of the last command (J,), deg (read-only view)."""
-        return self._total_view
+        return self._law.correction_deg
 
     @property
     def pid_correction_deg(self) -> FloatArray:
@@ -473,10 +463,7 @@ class ObserverPID:
         """PID and observer reset, at rest at θ_c = 0, no estimate accepted yet."""
         self.pid.reset()
         self.observer.reset()
-        self._last_cmd[:] = np.clip(0.0, self._lo, self._hi)
-        self._prev_d[:] = 0.0
-        self._sigma[:] = 0.0
-        self._total[:] = 0.0
+        self._law.reset()
         #: What is left of the feed-forward after a long vision outage (1 with vision).
         self._ff_scale = 1.0
         self._has_motor = False
@@ -527,7 +514,7 @@ class ObserverPID:
         its last command, or its joint limit for ±inf, as :meth:`VisionPID.command`)."""
         motor = self._motor if self._has_motor else None
         self._has_motor = False  # a measurement is used once
-        estimate = self.observer.predict(tick, self._last_cmd, motor)
+        estimate = self.observer.predict(tick, self._law.last_command_deg, motor)
         last = self._last_capture
         if last is not None and tick - last <= self._coast_ticks:
             self.pid.update(tick, theta_d_deg, estimate, 1.0)
@@ -535,15 +522,7 @@ class ObserverPID:
             self.pid.update(tick, theta_d_deg, None, 0.0)
             self._ff_scale *= self.pid.last_hold_decay
         d = np.asarray(theta_d_deg, dtype=np.float64)
-        total = self._total
-        # σ = tanh(θ̇_d / v_s); 0 without a feed-forward (1 / (v_s·dt) = 0)
-        sigma = smooth_direction(d, self._prev_d, self._inv_vs_dt, self._sigma)
-        np.multiply(self.observer.half_width_deg, sigma, out=total)
-        total *= self._ff_scale
-        total += self.pid.correction_deg
-        np.clip(total, -self._limit, self._limit, out=total)
         if out is None:
             out = np.empty(self.n_joints)
-        np.add(d, total, out=out)
-        out = clamp_command(out, self._lo, self._hi, self._last_cmd)
-        return out
+        return self._law.command(d, self.observer.half_width_deg, self.pid.correction_deg, out,
+                                 self._ff_scale)  # fmt: skip
