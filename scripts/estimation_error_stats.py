@@ -32,11 +32,12 @@ config, the four bends) gave for θ2: on larynx rmse 1.78-1.83°, robust_sigma
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+
+from endoservo.io import write_json_atomic
 
 FloatArray = NDArray[np.float64]
 
@@ -92,7 +93,7 @@ def main() -> None:
                 print(f"{csv_path.parent.name}/{csv_path.name} θ{joint}: "
                       + ", ".join(f"{k} {v:.3g}" for k, v in stats.items()))  # fmt: skip
     if args.json:
-        args.json.write_text(json.dumps(rows, indent=2) + "\n")
+        write_json_atomic(args.json, rows)
 
 
 if __name__ == "__main__":
