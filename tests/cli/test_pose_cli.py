@@ -55,7 +55,8 @@ def test_estimate_json_rows(cache, tmp_path):
     result = invoke("estimate", "--preset", "quick", str(img), "--json", str(out))
     assert "model:" in result
     (row,) = json.loads(out.read_text())
-    assert set(row) == {"image", "theta1_deg", "theta2_deg", "confidence", "ms"}
+    assert set(row) == {"image", "theta1_deg", "theta2_deg", "confidence", "ms", "distances",
+                        "distance_ratios"}  # fmt: skip
     assert row["ms"] > 0
     # The PNG is lossless: the command estimates exactly what the estimator gives in
     # process on the rendered frame.
@@ -67,6 +68,8 @@ def test_estimate_json_rows(cache, tmp_path):
     got = (row["theta1_deg"], row["theta2_deg"], row["confidence"])
     assert got == (want.theta1_deg, want.theta2_deg, want.confidence)
     assert want.confidence > 0.0
+    assert row["distances"] == list(want.distances)
+    assert row["distance_ratios"] == list(want.distance_ratios)  # the model knows its scale
 
 
 def test_estimate_no_subgrid_returns_grid_angles(cache, tmp_path):

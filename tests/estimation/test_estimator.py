@@ -20,6 +20,7 @@ from endoservo.estimation import (
     PoseEstimate,
     saved_sha256,
     train_estimator,
+    write_reference_distances,
 )
 from endoservo.estimation.estimator import (
     _GridLine,
@@ -525,3 +526,69 @@ def test_between_lines_keeps_the_reading_without_a_bracketing_line() -> None:
     assert between_lines_deg(lines, keys, 0.0, 2.5, f, 0.25) == 0.25  # past the neighbour
     assert between_lines_deg(lines, keys, 1.0, 0.5, f, 0.25) == 0.25  # 1 is not a line
     assert between_lines_deg(lines, keys, 3.0, 2.5, f, 0.25) == 0.25  # nor is 3
+
+
+def test_each_estimate_carries_its_match_distances_and_their_ratios(
+    trained: tuple[Database, FourNetworkEstimator, Path], frame: np.ndarray
+) -> None:
+    _, est, _ = trained
+    out = est.estimate(frame)
+    d1, d2 = out.distances
+    assert 0.0 < d1 and 0.0 < d2
+    # the confidence is exp(-max(d1, d2) / margin) of these very distances
+    assert out.confidence == np.exp(-max(d1, d2) / est.margin)
+    ref = est.reference_distances
+    assert out.distance_ratios == (d1 / ref[0], d2 / ref[1])
+    unscaled = with_subgrid(est, True)  # the same nets, built without a reference
+    assert unscaled.reference_distances is None
+    assert unscaled.estimate(frame).distance_ratios is None
+    assert unscaled.estimate(frame).distances == out.distances
+
+
+def test_the_reference_is_the_median_match_distance_of_the_training_masks(
+    trained: tuple[Database, FourNetworkEstimator, Path],
+) -> None:
+    db, est, _ = trained
+    rows = [i for i in range(len(db.xb)) if db.xb[i].any()]
+    assert 20 < len(rows) < 2000  # train_estimator's calibration saw every mask
+    dist = np.array([est.estimate_mask(db.xb[i]).distances for i in rows])
+    assert est.reference_distances == tuple(np.median(dist, axis=0))
+    probe = with_subgrid(est, True)
+    ref = probe.calibrate_distances(db.xb, max_frames=10)
+    stride = -(-len(rows) // 10)  # every stride-th non-empty mask, at most 10 of them
+    assert len(dist[::stride]) <= 10
+    assert ref == tuple(np.median(dist[::stride], axis=0)) == probe.reference_distances
+    empty = np.zeros((3, SIZE, SIZE), bool)
+    with pytest.raises(EndoservoError, match="masks holds no non-empty mask among its 3"):
+        probe.calibrate_distances(empty)
+    with pytest.raises(EndoservoError, match=r"masks has shape \(3, 8, 8\)"):
+        probe.calibrate_distances(np.ones((3, 8, 8), bool))
+    with pytest.raises(EndoservoError, match="max_frames=0 is out of range"):
+        probe.calibrate_distances(db.xb, max_frames=0)
+
+
+def test_the_reference_is_saved_and_an_older_record_gets_it_written(
+    trained: tuple[Database, FourNetworkEstimator, Path], tmp_path: Path
+) -> None:
+    _, est, _ = trained
+    est.save(tmp_path / "est")
+    assert FourNetworkEstimator.load(tmp_path / "est").reference_distances == (
+        est.reference_distances
+    )
+    path = tmp_path / "est" / "estimator.json"
+    meta = json.loads(path.read_text())
+    del meta["reference_distances"]  # as records were written before it existed
+    path.write_text(json.dumps(meta))
+    assert FourNetworkEstimator.load(tmp_path / "est").reference_distances is None
+    write_reference_distances(tmp_path / "est", (0.5, 0.25))
+    assert FourNetworkEstimator.load(tmp_path / "est").reference_distances == (0.5, 0.25)
+    rewritten = json.loads(path.read_text())
+    assert rewritten.pop("reference_distances") == [0.5, 0.25] and rewritten == meta
+    with pytest.raises(EndoservoError, match=r"reference_distances=\(0.0, 1.0\) is not two"):
+        write_reference_distances(tmp_path / "est", (0.0, 1.0))
+    with pytest.raises(EndoservoError, match="not a saved estimator"):
+        write_reference_distances(tmp_path, (1.0, 1.0))
+    rewritten["reference_distances"] = [1.0]
+    path.write_text(json.dumps(rewritten))
+    with pytest.raises(EndoservoError, match=r"estimator.json is corrupted: reference_distances"):
+        FourNetworkEstimator.load(tmp_path / "est")

@@ -124,3 +124,19 @@ def test_an_unwritable_model_cache_is_refused_before_the_database_and_training(
     (tmp_path / "models").write_text("a file where the models directory should be")
     with pytest.raises(EndoservoError, match=r"model cache directory=.*models.* is an existing"):
         ensure_model(get_preset("quick"), tmp_path)
+
+
+def test_a_cached_model_saved_without_its_reference_distances_gets_them_once(raced) -> None:
+    """A cache written before the record kept them: measured on the database, written back."""
+    root, est, target, _, _ = raced
+    meta = target / "estimator.json"
+    record = json.loads(meta.read_text())
+    assert record["reference_distances"] == list(est.reference_distances)
+    del record["reference_distances"]
+    meta.write_text(json.dumps(record))
+    again, _, built = ensure_model(QUICK, root, progress=False)
+    assert not built
+    assert again.reference_distances == pytest.approx(est.reference_distances, rel=1e-9)
+    rewritten = json.loads(meta.read_text())
+    assert rewritten.pop("reference_distances") == list(again.reference_distances)
+    assert rewritten == record  # nothing else in the record changed

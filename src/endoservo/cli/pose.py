@@ -85,6 +85,8 @@ def estimate(
                 "theta2_deg": e.theta2_deg,
                 "confidence": e.confidence,
                 "ms": e.ms,
+                "distances": list(e.distances) if e.distances is not None else None,
+                "distance_ratios": None if e.distance_ratios is None else list(e.distance_ratios),
             }
         )
     console.print(

@@ -42,13 +42,28 @@ the contrastive margin the nets were trained with, ``confidence = exp(-max(d1, d
 in (0, 1]: 1 for an exact feature match, exp(-1) ~ 0.37 at the margin (where the loss
 places false pairs), and 0 when the frame holds no instrument (empty mask).
 
+Match distances
+---------------
+Every estimate also carries d1 and d2 themselves (:attr:`PoseEstimate.distances`) and,
+when the estimator knows its own scale, their ratios to it
+(:attr:`PoseEstimate.distance_ratios`): d_j over the median d_j of the training frames
+X^b, which :func:`train_estimator` measures (:meth:`FourNetworkEstimator.
+calibrate_distances`) and ``estimator.json`` keeps as ``reference_distances``. A ratio
+near 1 is a frame matched as well as a typical training frame; a tissue the nets find
+harder sits higher (on the default preset the training frames' median d2 is 0.088 on
+colon and stomach and 0.124 on larynx, against 0.097 over all three). The confidence
+folds both retrievals into one number, through max(d1, d2), and tracks θ2's error only
+weakly; the ratio of θ2's own retrieval is what vision-observer-pid weights vision by
+(:class:`~endoservo.control.ObserverConfig`, ``distance_noise_exponent``).
+
 Saved layout
 ------------
 A directory holding ``theta1/`` and ``theta2_<k>/`` (each a
 :func:`~endoservo.embedding.save_model` directory: safetensors + JSON),
 ``features.safetensors`` (the precomputed CAD features and labels of every net) and
 ``estimator.json`` (format, version, splits, margin, segmentation config, index backend,
-``subgrid``, image size, the SHA-256 of the features file and of each net's weights, and
+``subgrid``, image size, ``reference_distances`` (absent in records written before it
+existed), the SHA-256 of the features file and of each net's weights, and
 ``provenance``: what the caller says produced it, e.g. the preset's database grid,
 architecture and training config, which ``ensure_model`` records).
 ``save`` removes an existing ``estimator.json`` first and writes it last, so a save
@@ -107,7 +122,13 @@ from endoservo.parallel import run_tasks, worker_count
 from endoservo.retrieval import make_index
 from endoservo.vision import SegmentationConfig, segment
 
-__all__ = ["ESTIMATOR_FORMAT", "FourNetworkEstimator", "PoseEstimate", "train_estimator"]
+__all__ = [
+    "ESTIMATOR_FORMAT",
+    "FourNetworkEstimator",
+    "PoseEstimate",
+    "train_estimator",
+    "write_reference_distances",
+]
 
 ESTIMATOR_FORMAT = "endoservo.four-network-estimator"
 _FORMAT_VERSION = 1
@@ -132,6 +153,13 @@ class PoseEstimate:
     retrieved_deg
         The grid angles (θ1, θ2) of the CAD render the θ2 network matched: what the
         retrieval found, before any sub-grid refinement (None if not recorded).
+    distances
+        Feature distances (d1, d2) of the θ1 and θ2 retrievals to their nearest CAD
+        renders, feature units (None if not recorded).
+    distance_ratios
+        ``distances`` over the estimator's ``reference_distances`` (-): 1 for a frame
+        matched as well as the median training frame (None when the estimator has no
+        reference).
     """
 
     theta1_deg: float
@@ -139,6 +167,8 @@ class PoseEstimate:
     confidence: float
     ms: float
     retrieved_deg: tuple[float, float] | None = None
+    distances: tuple[float, float] | None = None
+    distance_ratios: tuple[float, float] | None = None
 
 
 def parabola_vertex_deg(angles_deg: np.ndarray, sq_dist: np.ndarray) -> float:
@@ -243,6 +273,28 @@ def between_lines_deg(
     return (1.0 - w) * theta2_deg + w * lines[other].nearest_deg(feature)
 
 
+def _check_reference(value: object) -> tuple[float, float] | None:
+    """``reference_distances`` as two finite positive floats, or None."""
+    if value is None:
+        return None
+    if (
+        not isinstance(value, tuple | list)
+        or len(value) != 2
+        or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in value)
+        or not all(math.isfinite(v) and v > 0 for v in value)
+    ):
+        raise EndoservoError(
+            f"reference_distances={value!r} is not two finite distances > 0 (d1, d2) or None"
+        )
+    return (float(value[0]), float(value[1]))
+
+
+def _reference_from_record(record: dict[str, Any]) -> tuple[float, float] | None:
+    """The record's ``reference_distances`` (None when absent: records written before it)."""
+    value = record.get("reference_distances")
+    return tuple(value) if isinstance(value, list) else value  # type: ignore[return-value]
+
+
 def _check_frame(frame: object) -> np.ndarray:
     if not isinstance(frame, np.ndarray):
         raise EndoservoError(
@@ -282,6 +334,10 @@ class FourNetworkEstimator:
     subgrid
         Refine each angle between grid angles (module docstring); False returns the
         nearest render's grid angles, as the paper does.
+    reference_distances
+        The median feature distances (d1, d2) of the training frames' retrievals, the
+        scale of :attr:`PoseEstimate.distance_ratios` (module docstring); ``None``:
+        unknown until :meth:`calibrate_distances` measures it.
     """
 
     def __init__(
@@ -296,11 +352,13 @@ class FourNetworkEstimator:
         index: str = "kdtree",
         subgrid: bool = True,
         *,
+        reference_distances: tuple[float, float] | None = None,
         _features: dict[str, np.ndarray] | None = None,
     ) -> None:
         if not isinstance(subgrid, bool):
             raise EndoservoError(f"subgrid={subgrid!r} is not a bool; valid: True or False")
         self.subgrid = subgrid
+        self.reference_distances = _check_reference(reference_distances)
         self.theta1_splits = check_splits(theta1_splits)
         nets = [theta1_net, *theta2_nets]
         for i, net in enumerate(nets):
@@ -483,8 +541,10 @@ class FourNetworkEstimator:
                     self._theta2_lines[k], self._theta2_keys[k], key, theta1, f2[0], theta2
                 )
         t5 = time.perf_counter()
-        d = max(float(r1.distances[0, 0]), float(r2.distances[0, 0]))
-        conf = float(np.exp(-d / self.margin)) if m.any() else 0.0
+        d1, d2 = float(r1.distances[0, 0]), float(r2.distances[0, 0])
+        conf = float(np.exp(-max(d1, d2) / self.margin)) if m.any() else 0.0
+        ref = self.reference_distances
+        ratios = None if ref is None else (d1 / ref[0], d2 / ref[1])
         self.last_stage_ms = {
             "embed_theta1": (t1 - t0) * 1e3,
             "search_theta1": (t2 - t1) * 1e3,
@@ -493,7 +553,45 @@ class FourNetworkEstimator:
             "subgrid": (t5 - t4) * 1e3,
         }
         retrieved = (float(r2.nearest_labels[0, 0]), float(r2.nearest_labels[0, 1]))
-        return PoseEstimate(theta1, theta2, conf, (t5 - t0) * 1e3, retrieved)
+        return PoseEstimate(theta1, theta2, conf, (t5 - t0) * 1e3, retrieved, (d1, d2), ratios)
+
+    def calibrate_distances(self, masks: np.ndarray, max_frames: int = 2000) -> tuple[float, float]:
+        """Measure :attr:`reference_distances` on training masks and keep it.
+
+        Parameters
+        ----------
+        masks
+            (N, S, S) bool masks the nets were trained on (the database's X^b).
+        max_frames
+            At most this many masks are estimated, evenly strided through ``masks`` (the
+            medians of 2000 frames are within about 1 % of those of all of them, at a
+            sixth of the time on the default preset's 5985).
+
+        Returns
+        -------
+        tuple[float, float]
+            The median (d1, d2) over the non-empty masks, feature units.
+
+        Raises
+        ------
+        EndoservoError
+            If ``masks`` is not (N, S, S) bool or holds no non-empty mask.
+        """
+        s = self.image_size
+        m = np.asarray(masks)
+        if m.ndim != 3 or m.shape[1:] != (s, s) or m.dtype != np.bool_:
+            raise EndoservoError(
+                f"masks has shape {m.shape} and dtype {m.dtype}; expected bool (N, {s}, {s})"
+            )
+        check_int("max_frames", max_frames, 1)
+        rows = np.flatnonzero(m.reshape(len(m), -1).any(axis=1))
+        if rows.size == 0:
+            raise EndoservoError(f"masks holds no non-empty mask among its {len(m)}")
+        rows = rows[:: -(-rows.size // max_frames)]
+        dist = np.array([self.estimate_mask(m[i]).distances for i in rows])
+        ref = (float(np.median(dist[:, 0])), float(np.median(dist[:, 1])))
+        self.reference_distances = _check_reference(ref)
+        return ref
 
     # ------------------------------------------------------------------ files
 
@@ -531,6 +629,9 @@ class FourNetworkEstimator:
             "image_size": self.image_size,
             "index": self.index_backend,
             "subgrid": self.subgrid,
+            "reference_distances": None
+            if self.reference_distances is None
+            else list(self.reference_distances),
             "segmentation": asdict(self.segmentation),
             "features_sha256": hashlib.sha256(data).hexdigest(),
             "nets_sha256": nets_sha256,
@@ -604,6 +705,7 @@ class FourNetworkEstimator:
                     segmentation=SegmentationConfig(**record["segmentation"]),
                     index=record["index"],
                     subgrid=record.get("subgrid", True),  # absent before sub-grid refinement
+                    reference_distances=_reference_from_record(record),
                     _features=features,
                 )
             except EndoservoError as exc:
@@ -618,6 +720,25 @@ class FourNetworkEstimator:
             raise
         except (KeyError, TypeError, ValueError, SafetensorError) as exc:
             raise EndoservoError(f"{directory} is corrupted ({exc!r})") from None
+
+
+def write_reference_distances(path_dir: str | Path, reference: tuple[float, float]) -> None:
+    """Add ``reference_distances`` to the record of an estimator saved without it.
+
+    The record is rewritten atomically with every other key unchanged, so the nets and
+    features it vouches for stay as they are (:meth:`FourNetworkEstimator.load` checks
+    them against it). For caches written before the record had the key.
+
+    Raises
+    ------
+    EndoservoError
+        If ``path_dir`` holds no saved estimator, or ``reference`` is not two finite
+        distances > 0.
+    """
+    meta = Path(path_dir) / _META
+    record = read_format_record(meta, ESTIMATOR_FORMAT, _FORMAT_VERSION, "not a saved estimator")
+    record["reference_distances"] = list(_check_reference(reference))  # type: ignore[arg-type]
+    write_json_atomic(meta, record)
 
 
 def saved_sha256(path_dir: str | Path) -> dict[str, str]:
@@ -733,7 +854,8 @@ def train_estimator(
     Returns
     -------
     FourNetworkEstimator
-        Ready to ``estimate``; call ``save`` to keep it.
+        Ready to ``estimate``, its ``reference_distances`` measured on ``db.xb``
+        (:meth:`FourNetworkEstimator.calibrate_distances`); call ``save`` to keep it.
     """
     if not isinstance(db, Database):
         raise EndoservoError(f"db is a {type(db).__name__}; expected Database")
@@ -794,7 +916,7 @@ def train_estimator(
         net = SiameseNet(model_config)
         net.load_state_dict({k: torch.from_numpy(v) for k, v in weights[n].items()})
         nets.append(net.eval())
-    return FourNetworkEstimator(
+    est = FourNetworkEstimator(
         nets[0],
         nets[1:],
         db.xr,
@@ -804,3 +926,5 @@ def train_estimator(
         segmentation=db.config.segmentation,
         index=index,
     )
+    est.calibrate_distances(db.xb)
+    return est

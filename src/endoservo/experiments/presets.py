@@ -31,7 +31,11 @@ from typing import Any
 from endoservo.dataset import PAPER_THETA1_SPLITS, Database, DatabaseConfig, build_database
 from endoservo.embedding import SiameseConfig, TrainConfig
 from endoservo.errors import EndoservoError, check_choice, check_positive, check_range
-from endoservo.estimation import FourNetworkEstimator, train_estimator
+from endoservo.estimation import (
+    FourNetworkEstimator,
+    train_estimator,
+    write_reference_distances,
+)
 from endoservo.estimation.estimator import training_jobs
 from endoservo.experiments.pose_eval import (
     MAX_DURATION_S,
@@ -185,7 +189,9 @@ def ensure_model(
     :func:`~endoservo.estimation.estimator.training_jobs`); the weights do not depend on
     it. With ``jobs > 1`` the workers are spawned processes, which re-import the calling
     script's ``__main__``: call it under ``if __name__ == "__main__":``, as the
-    ``endoservo`` command does.
+    ``endoservo`` command does. A cached model whose record predates
+    ``reference_distances`` has them measured on the preset's (cached) database and
+    added to its record, once.
 
     Returns
     -------
@@ -196,11 +202,15 @@ def ensure_model(
     target = model_dir(preset, root)
     if (target / "estimator.json").is_file():
         try:
-            return FourNetworkEstimator.load(target), target, False
+            est = FourNetworkEstimator.load(target)
         except EndoservoError as exc:
             raise EndoservoError(
                 f"the cached model cannot be loaded: {exc}; delete {target} to train it again"
             ) from None
+        if est.reference_distances is None:  # cached before the record kept it
+            est.calibrate_distances(ensure_database(preset, root, progress).xb)
+            write_reference_distances(target, est.reference_distances)  # type: ignore[arg-type]
+        return est, target, False
     # the cache must take the model before the database is built and the nets trained
     ensure_output_dir(target.parent, "the model cache directory")
     db = ensure_database(preset, root, progress)
