@@ -166,6 +166,69 @@ def test_a_non_finite_command_is_refused_by_name() -> None:
         obs.predict(0, np.array([np.nan, 0.0]))
 
 
+def test_a_corrections_noise_is_the_r_of_its_kalman_gain() -> None:
+    """Only b̂ uncertain (P_b = 4) and φ_b = 1, so b̂ = P_b / (σ² + P_b) · r per joint."""
+    cfg = ObserverConfig(initial_bias_std_deg=2.0, initial_half_width_std_deg=0.0,
+                         max_innovation_deg=100.0, lag_s=0.0)  # fmt: skip
+    obs = BacklashObserver(cfg, 2, DT_S)
+    obs.predict(0, np.zeros(2))
+    assert obs.correct(0, np.array([3.0, 3.0]), np.array([1.0, 2.0]))
+    np.testing.assert_allclose(obs.bias_deg, [4 / 5 * 3.0, 4 / 8 * 3.0], rtol=EXACT)
+    fixed = BacklashObserver(dataclasses.replace(cfg, measurement_noise_deg=2.0), 2, DT_S)
+    fixed.predict(0, np.zeros(2))
+    assert fixed.correct(0, np.array([3.0, 3.0]))  # None: the configured σ on both
+    np.testing.assert_allclose(fixed.bias_deg, [4 / 8 * 3.0] * 2, rtol=EXACT)
+    for bad in ([1.0, 0.0], [1.0, np.nan], [1.0]):
+        with pytest.raises(EndoservoError, match=r"noise_deg=.* finite standard deviations"):
+            obs.correct(0, np.array([3.0, 3.0]), np.array(bad))
+
+
+def test_the_noise_follows_the_running_mean_of_the_match_distance_ratios() -> None:
+    """σ_j = σ0·clip(d̄_j^p_j, 1, max), d̄ ← d̄ + (d − d̄)/N, the first ratio setting d̄."""
+    cfg = ObserverConfig(measurement_noise_deg=0.5, distance_noise_exponent=(0.0, 2.0),
+                         distance_noise_max_factor=3.0, distance_average_frames=4.0)  # fmt: skip
+    c = ObserverPID(_pid(), SCHEDULE, cfg)
+    assert c.wants_distance_ratios
+    np.testing.assert_array_equal(c.measurement_noise_deg, [0.5, 0.5])  # no ratio yet
+    c.note_distance_ratio(np.array([5.0, 1.2]))
+    np.testing.assert_allclose(c.measurement_noise_deg, [0.5, 0.5 * 1.2**2], rtol=EXACT)
+    c.note_distance_ratio(np.array([5.0, 2.0]))  # d̄2 = 1.2 + 0.8 / 4 = 1.4
+    np.testing.assert_allclose(c.measurement_noise_deg, [0.5, 0.5 * 1.4**2], rtol=EXACT)
+    for nothing in (None, np.array([np.nan, np.inf]), np.array([1.0])):
+        c.note_distance_ratio(nothing)  # no ratio, or an unusable one: d̄ stays
+    np.testing.assert_allclose(c.measurement_noise_deg, [0.5, 0.5 * 1.4**2], rtol=EXACT)
+    c.note_distance_ratio(np.array([1.0, 10.0]))  # d̄2 = 3.55: 12.6 clipped to 3
+    np.testing.assert_allclose(c.measurement_noise_deg, [0.5, 1.5], rtol=EXACT)
+    for _ in range(40):
+        c.note_distance_ratio(np.array([1.0, 0.2]))  # better than training: not below σ0
+    np.testing.assert_allclose(c.measurement_noise_deg, [0.5, 0.5], rtol=EXACT)
+    c.note_distance_ratio(np.array([1.0, 5.0]))
+    c.reset()
+    np.testing.assert_array_equal(c.measurement_noise_deg, [0.5, 0.5])
+    off = ObserverConfig(distance_noise_exponent=(0.0, 0.0))
+    assert not ObserverPID(_pid(), SCHEDULE, off).wants_distance_ratios
+
+
+def test_an_update_corrects_with_the_match_weighted_noise() -> None:
+    """θ2's σ from a ratio of 2 with p = 1 is 2σ0: that joint moves as with a fixed 2σ0,
+    the other as with σ0."""
+    base = dataclasses.replace(FROZEN, initial_bias_std_deg=2.0, initial_half_width_deg=0.0)
+
+    def bias_after_one_estimate(**kw: object) -> np.ndarray:
+        c = ObserverPID(_pid(), SCHEDULE, dataclasses.replace(base, **kw))
+        for k in range(3):
+            c.command(k, np.zeros(2))
+        if c.wants_distance_ratios:
+            c.note_distance_ratio(np.array([2.0, 2.0]))
+        assert c.update(2, np.zeros(2), np.array([3.0, 3.0]), 1.0, captured_tick=1)
+        return c.observer.bias_deg
+
+    weighted = bias_after_one_estimate(distance_noise_exponent=(0.0, 1.0))
+    one = bias_after_one_estimate(distance_noise_exponent=(0.0, 0.0))
+    two = bias_after_one_estimate(distance_noise_exponent=(0.0, 0.0), measurement_noise_deg=2.0)
+    assert weighted[0] == one[0] and weighted[1] == two[1] and two[1] < one[1]
+
+
 def _pid(limit_deg: float = 10.0) -> PIDConfig:
     return PIDConfig(kp=(10.0, 10.0), ki=(40.0, 40.0), limit_deg=(limit_deg, limit_deg))
 
@@ -289,6 +352,10 @@ def test_a_long_outage_decays_the_feed_forward_too() -> None:
         ({"max_coast_s": float("nan")}, r"max_coast_s=nan"),
         ({"feedforward_velocity_deg_s": 0.0}, r"feedforward_velocity_deg_s=0.0 deg/s is out"),
         ({"limit_deg": -1.0}, r"limit_deg=-1.0 deg is out of range"),
+        ({"distance_noise_exponent": (1.0,)}, r"distance_noise_exponent=\(1.0,\) is not two"),
+        ({"distance_noise_exponent": (0.0, -1.0)}, r"distance_noise_exponent\[θ2\]=-1.0 is"),
+        ({"distance_noise_max_factor": 0.5}, r"distance_noise_max_factor=0.5 is out of range"),
+        ({"distance_average_frames": 0.0}, r"distance_average_frames=0.0 is out of range"),
     ],
 )
 def test_bad_config_is_named(kw: dict, match: str) -> None:

@@ -312,3 +312,40 @@ def test_identify_feedforward_fits_the_encoder_of_the_open_loop_run_without_its_
     # (measured: half-widths +0.12 / -0.34 deg, gains +1.5 / -1.8 %)
     np.testing.assert_allclose(model.half_width_deg, from_truth.half_width_deg, atol=0.45)
     np.testing.assert_allclose(model.gain, from_truth.gain, rtol=0.025)
+
+
+class RatioEstimator(OracleEstimator):
+    """The oracle, reporting distance ratios (n, 10 + n) for its n-th estimate (1-based)."""
+
+    def estimate(self, frame: np.ndarray) -> SimpleNamespace:
+        est = super().estimate(frame)
+        ratios = (float(self.calls), 10.0 + self.calls)
+        return SimpleNamespace(**vars(est), distance_ratios=ratios)
+
+
+@pytest.mark.parametrize("latency_s", [0.0, 0.010])
+def test_each_delivered_estimates_distance_ratio_is_noted_just_before_its_update(plant, latency_s):
+    cfg = ClosedLoopConfig(compensator="vision-observer-pid", latency_s=latency_s)
+    comp = build_compensator(cfg, plant.n_joints)
+    assert comp.wants_distance_ratios  # θ2 is weighted by default
+    events: list[tuple] = []
+    real_note, real_update = comp.note_distance_ratio, comp.update
+
+    def note(ratio):
+        events.append(("note", tuple(ratio)))
+        real_note(ratio)
+
+    def update(tick, theta_d, measurement, confidence, *, captured_tick=None):
+        events.append(("update", tick))
+        return real_update(tick, theta_d, measurement, confidence, captured_tick=captured_tick)
+
+    comp.note_distance_ratio, comp.update = note, update  # type: ignore[method-assign]
+    res = run_closed_loop(plant, short(300), cfg, compensator=comp, camera=BlankCamera(),
+                          estimator=RatioEstimator(plant))  # fmt: skip
+    delivered = [int(d) for d in res.delivery_ticks if d < 300]
+    expected: list[tuple] = []
+    for n, tick in enumerate(delivered, start=1):
+        expected += [("note", (float(n), 10.0 + n)), ("update", tick)]
+    assert events == expected and len(delivered) >= 8
+    # the mean d̄ the noise follows is the mean of what was noted
+    assert comp.measurement_noise_deg[1] > comp.config.measurement_noise_deg

@@ -42,6 +42,19 @@ given (the play's contact moves with ε̂). Clipping the innovation bounds what 
 estimate can do (a Huber-like robust step); a real jump is followed a few degrees per
 frame.
 
+Match-weighted noise. σ is the weight of vision against the model, and one fixed σ
+cannot suit every tissue: on the larynx, whose pale folds join the instrument's mask,
+θ2's estimate errs in correlated bursts of 3-7° (7-8 % of the frames beyond 3°, against
+under 0.3 % on colon), which σ = 1° lets through and σ = 2° damps, at a cost on colon
+and stomach. Neither the estimator's confidence nor a robust spread of the innovations
+can tell the two tissues apart (the spread is set by the bulk, not by the bursts), but
+the θ2 retrieval's own feature distance can: its median sits about 1.5 times higher on
+the larynx in closed loop. So each joint's σ is σ0·clip(d̄^p, 1, max), with d̄ a
+running mean of the estimates' distance ratios, each retrieval distance over the
+estimator's median on its training frames (:class:`ObserverConfig`). The running
+mean follows the tissue, not single frames: a frame's own ratio tracks its error only
+loosely.
+
 The compensator (:class:`ObserverPID`, ``vision-observer-pid``). The PID of
 :class:`~endoservo.control.VisionPID` runs every control tick on θ̃ instead of every
 frame on θ̂, with its own (1 kHz) gains, clamp and anti-windup, and the observer's ε̂
@@ -96,7 +109,8 @@ MIN_GAIN, MAX_GAIN = 0.1, 10.0
 
 @dataclass(frozen=True, kw_only=True)
 class ObserverConfig:
-    """The 1 kHz backlash observer of ``vision-observer-pid`` (same for all joints).
+    """The 1 kHz backlash observer of ``vision-observer-pid`` (the same for all joints,
+    but for ``distance_noise_exponent``).
 
     The filter's parameters (b̂, ε̂, ĝ) start at (0, ``initial_half_width_deg``,
     ``initial_gain``) with the standard deviations ``initial_*_std``, and each may drift
@@ -124,8 +138,24 @@ class ObserverConfig:
     bias_walk_deg, half_width_walk_deg, gain_walk
         Random-walk intensities of b̂ (deg/√s), ε̂ (deg/√s) and ĝ (1/√s).
     measurement_noise_deg
-        Standard deviation of the vision estimate's error (deg): the pose estimator's
-        RMSE is 0.6-1.1° on the built-in backgrounds (README, Fig. 7).
+        σ0, the standard deviation of the vision estimate's error (deg) for a frame
+        matched as well as the estimator's training frames: the pose estimator's RMSE is
+        0.6-1.1° on colon and stomach (README, Fig. 7).
+    distance_noise_exponent
+        (θ1, θ2) exponents p_j of the match-weighted noise: joint j's σ at a correction
+        is σ0·clip(d̄_j^p_j, 1, ``distance_noise_max_factor``), with d̄_j the running
+        mean of its estimates' retrieval-distance ratios (1: matched as well as the
+        median training frame; :attr:`~endoservo.estimation.PoseEstimate.
+        distance_ratios`). 0 for a joint: a fixed σ0. A joint without a ratio (an
+        estimator that reports none) keeps σ0. The default weights θ2 only (module
+        docstring, "Match-weighted noise"), with 1.6 chosen so that the larynx's
+        closed-loop ratio of about 1.5 gives σ ≈ 2°, the fixed σ that had lowered its θ2
+        in every trial measured (README, "Other backgrounds").
+    distance_noise_max_factor
+        Upper bound of the factor on σ0 (-).
+    distance_average_frames
+        N of the running mean d̄ ← d̄ + (d − d̄)/N over the delivered estimates (the
+        first sets it); 60 frames are 2 s at 30 Hz.
     max_innovation_deg
         r_max: an innovation is clipped to ±this before it corrects anything (deg).
     lag_s
@@ -178,6 +208,9 @@ class ObserverConfig:
     half_width_walk_deg: float = 3.0
     gain_walk: float = 0.0
     measurement_noise_deg: float = 1.0
+    distance_noise_exponent: tuple[float, float] = (0.0, 1.6)
+    distance_noise_max_factor: float = 3.0
+    distance_average_frames: float = 60.0
     max_innovation_deg: float = 6.0
     lag_s: float = 0.02
     measured_motors: bool = True
@@ -202,6 +235,16 @@ class ObserverConfig:
                      "half_width_walk_deg"):  # fmt: skip
             check_range(name, getattr(self, name), 0.0, HARD_LIMIT_DEG, " deg")
         check_range("measurement_noise_deg", self.measurement_noise_deg, 1e-3, 90.0, " deg")
+        exps = self.distance_noise_exponent
+        if not isinstance(exps, tuple) or len(exps) != 2:
+            raise EndoservoError(
+                f"distance_noise_exponent={exps!r} is not two exponents (θ1, θ2); valid: "
+                "e.g. (0.0, 1.6), each in [0, 10]"
+            )
+        for j, e in enumerate(exps, start=1):
+            check_range(f"distance_noise_exponent[θ{j}]", e, 0.0, 10.0)
+        check_range("distance_noise_max_factor", self.distance_noise_max_factor, 1.0, 100.0)
+        check_range("distance_average_frames", self.distance_average_frames, 1.0, 1e5)
         check_range("max_innovation_deg", self.max_innovation_deg, 0.0, 2 * HARD_LIMIT_DEG, " deg")
         check_range("lag_s", self.lag_s, 0.0, 10.0, " s")
         if not isinstance(self.measured_motors, bool):
@@ -346,10 +389,29 @@ class BacklashObserver:
         np.add(y, x[:, 0], out=self._out)
         return self._out
 
-    def correct(self, captured_tick: int, measurement_deg: FloatArray) -> bool:
+    def correct(
+        self,
+        captured_tick: int,
+        measurement_deg: FloatArray,
+        noise_deg: FloatArray | None = None,
+    ) -> bool:
         """One Kalman step of (b̂, ε̂, ĝ) on the estimate θ̂ (J,), deg, of the frame
         captured at ``captured_tick``; False (nothing changed) if that tick is no longer
-        in the history or the estimate is not finite."""
+        in the history or the estimate is not finite.
+
+        ``noise_deg`` (J,) is this estimate's σ per joint, deg; ``None``: the
+        configured ``measurement_noise_deg``. A non-finite or non-positive σ is refused.
+        """
+        if noise_deg is None:
+            var = self._r
+        else:
+            sd = np.asarray(noise_deg, dtype=np.float64)
+            if sd.shape != (self.n_joints,) or not (np.isfinite(sd).all() and (sd > 0).all()):
+                raise EndoservoError(
+                    f"noise_deg={sd!r} must be {self.n_joints} finite standard deviations "
+                    "> 0 in deg"
+                )
+            var = sd**2
         slot = captured_tick % HISTORY_TICKS
         meas = np.asarray(measurement_deg, dtype=np.float64)
         if self._hist_tick[slot] != captured_tick or meas.shape != (self.n_joints,):
@@ -367,7 +429,7 @@ class BacklashObserver:
         r = np.clip(meas - (self._hist_y[slot] + x[:, 0]), -cfg.max_innovation_deg,
                     cfg.max_innovation_deg)  # fmt: skip
         cphi = np.einsum("jab,jb->ja", cov, phi)
-        gain = cphi / (self._r + np.einsum("ja,ja->j", phi, cphi))[:, None]
+        gain = cphi / (var + np.einsum("ja,ja->j", phi, cphi))[:, None]
         cov -= gain[:, :, None] * cphi[:, None, :]
         old = x.copy()
         x += gain * r[:, None]
@@ -427,12 +489,43 @@ class ObserverPID:
                                         self.config.feedforward_velocity_deg_s,
                                         self.config.limit_deg)  # fmt: skip
         self._motor = np.zeros(pid.n_joints)
+        self._exponent = np.array(self.config.distance_noise_exponent[: pid.n_joints])
+        self._average_frames = self.config.distance_average_frames
+        self._ratio_mean = np.full(pid.n_joints, np.nan)
         self.reset()
 
     @property
     def n_joints(self) -> int:
         """Number of joints."""
         return self.pid.n_joints
+
+    @property
+    def wants_distance_ratios(self) -> bool:
+        """Whether the loop should call :meth:`note_distance_ratio` before each update
+        (when a joint's ``distance_noise_exponent`` is not 0)."""
+        return bool(self._exponent.any())
+
+    def note_distance_ratio(self, ratio: FloatArray | None) -> None:
+        """The retrieval-distance ratios (J,) of the estimate the next :meth:`update`
+        delivers, for the running mean d̄ (:class:`ObserverConfig`); ``None`` (no ratio
+        reported) or a non-finite joint leaves d̄ as it is."""
+        if ratio is None or np.shape(ratio) != (self.n_joints,):
+            return
+        r = np.asarray(ratio, dtype=np.float64)
+        ok = np.isfinite(r) & (r >= 0.0)
+        first = ok & np.isnan(self._ratio_mean)
+        self._ratio_mean[first] = r[first]
+        rest = ok & ~first
+        self._ratio_mean[rest] += (r[rest] - self._ratio_mean[rest]) / self._average_frames
+
+    @property
+    def measurement_noise_deg(self) -> FloatArray:
+        """σ per joint (J,), deg, that the next correction uses: σ0·clip(d̄^p, 1, max)
+        (σ0 for a joint with no d̄ yet, or p = 0)."""
+        cfg = self.config
+        mean = np.where(np.isnan(self._ratio_mean), 1.0, self._ratio_mean)
+        factor = np.clip(mean**self._exponent, 1.0, cfg.distance_noise_max_factor)
+        return cfg.measurement_noise_deg * factor
 
     @property
     def wants_motor_positions(self) -> bool:
@@ -467,6 +560,7 @@ class ObserverPID:
         #: What is left of the feed-forward after a long vision outage (1 with vision).
         self._ff_scale = 1.0
         self._has_motor = False
+        self._ratio_mean[:] = np.nan
         self._last_capture: int | None = None
         self.accepted = 0
         self.rejected = 0
@@ -496,7 +590,7 @@ class ObserverPID:
             and confidence >= self._min_conf
             and (self._last_capture is None or sample > self._last_capture)
             and np.shape(measurement_deg) == (self.n_joints,)
-            and self.observer.correct(sample, measurement_deg)
+            and self.observer.correct(sample, measurement_deg, self.measurement_noise_deg)
         )
         if ok:
             self._last_capture = sample

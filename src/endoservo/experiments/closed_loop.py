@@ -15,7 +15,11 @@ trajectory as tick by tick, without the per-step overhead of the Python API. A c
 that reads the motors (``wants_motor_positions``, as vision-observer-pid's observer does)
 runs tick by tick: after each step it is handed the joint angles the motors' measured
 positions mean under ideal transmission (:func:`motor_joint_angles`), for the next
-command. The schedule (:func:`~endoservo.control.make_schedule`) fixes the capture ticks
+command. A compensator that weighs vision by how well each frame was matched
+(``wants_distance_ratios``, as vision-observer-pid does by default) is handed each
+estimate's :attr:`~endoservo.experiments.sensors.Measurement.distance_ratio` through
+``note_distance_ratio`` just before the ``update`` that delivers it. The schedule
+(:func:`~endoservo.control.make_schedule`) fixes the capture ticks
 (every 33rd at 1 kHz / 30 Hz) and the delivery ticks (capture + latency). The latency is
 either configured or, with ``latency_s=None``, the estimator's measured wall time for each
 frame, capped one tick short of the next capture (an "overrun" is counted when the cap
@@ -628,6 +632,11 @@ def run_closed_loop(
     if comp.n_joints != n_j:
         raise EndoservoError(f"compensator has {comp.n_joints} joints; the plant has {n_j}")
     sense = comp.sense if getattr(comp, "wants_motor_positions", False) else None  # type: ignore[attr-defined]
+    note = (
+        comp.note_distance_ratio  # type: ignore[attr-defined]
+        if getattr(comp, "wants_distance_ratios", False)
+        else None
+    )
     kinematics = getattr(getattr(plant, "config", None), "kinematics", None)
     vision = VisionSensor(camera, estimator, n_j) if has_vision else None  # type: ignore[arg-type]
     ctrl: MeasurementSource | None = None
@@ -725,6 +734,8 @@ def run_closed_loop(
             else:
                 m, lat = ctrl.measure(k, reading), 0  # type: ignore[union-attr]
             if lat == 0:
+                if note is not None:
+                    note(m.distance_ratio)
                 ok = update(k, theta_d[k], m.theta_deg, m.confidence)
                 accepted += ok
                 rejected += not ok
@@ -733,6 +744,8 @@ def run_closed_loop(
             else:
                 pending_tick, pending, pending_capture = k + lat, m, k
         if k == pending_tick:
+            if note is not None:
+                note(pending.distance_ratio)  # type: ignore[union-attr]
             ok = update(k, theta_d[k], pending.theta_deg, pending.confidence,  # type: ignore[union-attr]
                         captured_tick=pending_capture)  # fmt: skip
             accepted += ok

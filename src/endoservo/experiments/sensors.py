@@ -65,7 +65,9 @@ class Camera(Protocol):
 
 @runtime_checkable
 class PoseEstimator(Protocol):
-    """Image → an object with ``theta1_deg``, ``theta2_deg``, ``confidence`` (and ``ms``)."""
+    """Image → an object with ``theta1_deg``, ``theta2_deg``, ``confidence`` (and, if it
+    has them, ``ms`` and ``distance_ratios``, as
+    :class:`~endoservo.estimation.PoseEstimate` does)."""
 
     def estimate(self, frame: NDArray[np.uint8]) -> Any:
         """Estimate the joint angles (deg) seen in ``frame``."""
@@ -86,6 +88,10 @@ class Measurement:
         Wall time of the capture and of the estimate, ms (0 for an encoder).
     estimator_ms
         The time the estimator reported itself (its ``ms``), NaN if none.
+    distance_ratio
+        (J,) each joint's retrieval distance over the estimator's training median
+        (:attr:`~endoservo.estimation.PoseEstimate.distance_ratios`), or ``None`` when
+        the estimator reports none (and for an encoder).
     """
 
     theta_deg: FloatArray | None
@@ -93,6 +99,7 @@ class Measurement:
     capture_ms: float = 0.0
     estimate_ms: float = 0.0
     estimator_ms: float = float("nan")
+    distance_ratio: FloatArray | None = None
 
 
 class MeasurementSource(Protocol):
@@ -144,7 +151,9 @@ class VisionSensor:
         angles = np.array([est.theta1_deg, est.theta2_deg][: self.n_joints], dtype=np.float64)
         conf = float(est.confidence)
         own = float(getattr(est, "ms", float("nan")))
-        return Measurement(angles, conf, (t1 - t0) * 1e3, (t2 - t1) * 1e3, own)
+        ratios = getattr(est, "distance_ratios", None)
+        ratio = None if ratios is None else np.array(ratios[: self.n_joints], dtype=np.float64)
+        return Measurement(angles, conf, (t1 - t0) * 1e3, (t2 - t1) * 1e3, own, ratio)
 
 
 class SimulatedCamera:
