@@ -68,6 +68,13 @@ def load_estimator(
     if model is not None:
         est = FourNetworkEstimator.load(model)
         console.print(f"model: {model}")
+        if est.reference_distances is None:
+            console.print(
+                f"[yellow]{model} records no reference_distances (saved before they "
+                "existed): its estimates carry no distance ratios, so vision-observer-pid "
+                "weighs vision with a fixed σ; FourNetworkEstimator.calibrate_distances on "
+                "its training masks and write_reference_distances add them[/]"
+            )
         directory = model
     else:
         est, directory, built = ensure_model(get_preset(preset), jobs=None)

@@ -72,6 +72,24 @@ def test_estimate_json_rows(cache, tmp_path):
     assert row["distance_ratios"] == list(want.distance_ratios)  # the model knows its scale
 
 
+def test_a_model_saved_without_reference_distances_is_named_and_gives_no_ratios(cache, tmp_path):
+    import shutil
+
+    from endoservo.experiments.presets import ensure_model, get_preset
+
+    _, directory, _ = ensure_model(get_preset("quick"), jobs=1)
+    old = tmp_path / "old-model"
+    shutil.copytree(directory, old)
+    record = json.loads((old / "estimator.json").read_text())
+    del record["reference_distances"]  # as saved before the key existed
+    (old / "estimator.json").write_text(json.dumps(record))
+    out = tmp_path / "est.json"
+    text = invoke("estimate", "--model", str(old), str(frame_file(tmp_path)), "--json", str(out))
+    assert "records no reference_distances" in text and "fixed σ" in text
+    (row,) = json.loads(out.read_text())
+    assert row["distance_ratios"] is None and len(row["distances"]) == 2
+
+
 def test_estimate_no_subgrid_returns_grid_angles(cache, tmp_path):
     """--no-subgrid gives the nearest render's grid angles; the default refines them by at
     most half a step (the quick grid's step is 10°)."""

@@ -51,7 +51,8 @@ X^b, which :func:`train_estimator` measures (:meth:`FourNetworkEstimator.
 calibrate_distances`) and ``estimator.json`` keeps as ``reference_distances``. A ratio
 near 1 is a frame matched as well as a typical training frame; a tissue the nets find
 harder sits higher (on the default preset the training frames' median d2 is 0.088 on
-colon and stomach and 0.124 on larynx, against 0.097 over all three). The confidence
+colon and stomach and 0.124 on larynx, against 0.097 over all three and 0.098 over the
+every-third frame the calibration reads). The confidence
 folds both retrievals into one number, through max(d1, d2), and tracks θ2's error only
 weakly; the ratio of θ2's own retrieval is what vision-observer-pid weights vision by
 (:class:`~endoservo.control.ObserverConfig`, ``distance_noise_exponent``).
@@ -563,9 +564,12 @@ class FourNetworkEstimator:
         masks
             (N, S, S) bool masks the nets were trained on (the database's X^b).
         max_frames
-            At most this many masks are estimated, evenly strided through ``masks`` (the
-            medians of 2000 frames are within about 1 % of those of all of them, at a
-            sixth of the time on the default preset's 5985).
+            At most this many masks are estimated: every k-th non-empty one, k the
+            smallest stride that keeps to the bound. On the default preset (5985 masks,
+            every 3rd, 10 s on 2 cores) the medians are 0.0958 / 0.0982 against 0.0994 /
+            0.0969 over all the masks (d1 3.6 % below, d2 1.4 % above): a fixed stride
+            samples the pose grid regularly. vision-observer-pid's weighting was tuned
+            with this reference.
 
         Returns
         -------
