@@ -149,8 +149,10 @@ class ObserverConfig:
         distance_ratios`). 0 for a joint: a fixed σ0. A joint without a ratio (an
         estimator that reports none) keeps σ0. The default weights θ2 only (module
         docstring, "Match-weighted noise"), with 1.6 chosen so that the larynx's
-        closed-loop ratio of about 1.5 gives σ ≈ 2°, the fixed σ that had lowered its θ2
-        in every trial measured (README, "Other backgrounds").
+        closed-loop median ratio of about 1.5 gives σ ≈ 2°, the fixed σ that had lowered
+        its θ2 in every trial measured (README, "Other backgrounds"). The running mean
+        sits above the median: in one trial at 180° θ2's σ had a median of 2.35° on
+        larynx and 1.17° on colon.
     distance_noise_max_factor
         Upper bound of the factor on σ0 (-).
     distance_average_frames
