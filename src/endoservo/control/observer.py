@@ -157,7 +157,9 @@ class ObserverConfig:
         Upper bound of the factor on σ0 (-).
     distance_average_frames
         N of the running mean d̄ ← d̄ + (d − d̄)/N over the delivered estimates (the
-        first sets it); 60 frames are 2 s at 30 Hz.
+        first sets it), accepted or not: one the confidence gate refuses still says that
+        vision is poor just now (none was refused in Table II's trials). 60 frames are 2 s
+        at 30 Hz.
     max_innovation_deg
         r_max: an innovation is clipped to ±this before it corrects anything (deg).
     lag_s
