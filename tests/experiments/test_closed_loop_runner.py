@@ -41,6 +41,9 @@ def test_camera_only_gets_frame_indices_and_the_estimates_follow_the_schedule(pl
     res = run_closed_loop(plant, short(), ClosedLoopConfig(), camera=cam,
                           estimator=OracleEstimator(plant))  # fmt: skip
     assert cam.frames == list(range(res.capture_ticks.size))
+    # an estimator that reports no match distances: NaN ratios, one row per frame
+    assert res.distance_ratio.shape == (res.capture_ticks.size, 2)
+    assert np.isnan(res.distance_ratio).all()
     np.testing.assert_array_equal(res.capture_ticks, np.arange(0, 400, 33))
     np.testing.assert_array_equal(res.delivery_ticks, res.capture_ticks + 10)
     # noise-free oracle: θ̂ is the true angle at the capture tick
@@ -347,5 +350,21 @@ def test_each_delivered_estimates_distance_ratio_is_noted_just_before_its_update
     for n, tick in enumerate(delivered, start=1):
         expected += [("note", (float(n), 10.0 + n)), ("update", tick)]
     assert events == expected and len(delivered) >= 8
+    # the result records every frame's ratios, delivered before the end or not
+    n = res.capture_ticks.size
+    want = np.column_stack([np.arange(1.0, n + 1), 10.0 + np.arange(1.0, n + 1)])
+    np.testing.assert_array_equal(res.distance_ratio, want)
     # the mean d̄ the noise follows is the mean of what was noted
     assert comp.measurement_noise_deg[1] > comp.config.measurement_noise_deg
+
+
+def test_a_lost_frame_records_no_distance_ratio(plant):
+    cfg = ClosedLoopConfig(compensator="vision-observer-pid", frame_drop_probability=0.5)
+    res = run_closed_loop(plant, short(600), cfg, camera=BlankCamera(),
+                          estimator=RatioEstimator(plant))  # fmt: skip
+    lost = res.dropped
+    assert 0 < lost.sum() < lost.size
+    assert np.isnan(res.distance_ratio[lost]).all()
+    kept = res.distance_ratio[~lost]  # the n-th estimate made reports (n, 10 + n)
+    np.testing.assert_array_equal(kept[:, 0], np.arange(1.0, len(kept) + 1))
+    np.testing.assert_array_equal(kept[:, 1], 10.0 + kept[:, 0])

@@ -498,6 +498,10 @@ class ClosedLoopResult:
     capture_ms, estimate_ms, estimator_ms
         Per vision frame (F,): wall times of capture and estimate measured by the runner,
         and the estimator's own report (NaN if none), ms.
+    distance_ratio
+        Per vision frame (F, J): each joint's match-distance ratio
+        (:attr:`~endoservo.experiments.sensors.Measurement.distance_ratio`); NaN when the
+        frame was lost or the estimator reports none.
     updates_accepted, updates_rejected
         Measurements the compensator accepted / rejected (all sources).
     overruns
@@ -524,6 +528,7 @@ class ClosedLoopResult:
     capture_ms: FloatArray
     estimate_ms: FloatArray
     estimator_ms: FloatArray
+    distance_ratio: FloatArray
     updates_accepted: int
     updates_rejected: int
     overruns: int
@@ -657,6 +662,8 @@ def run_closed_loop(
     motor = np.zeros((n_ticks, n_j, 2))
     theta_hat = np.full((n_ticks, n_j), np.nan)
     frames: list[tuple[int, int, float, bool, bool, float, float, float]] = []
+    ratios: list[FloatArray] = []  # per frame, beside ``frames``
+    no_ratio = np.full(n_j, np.nan)
     n_vis = len(vis_sched.capture_ticks(n_ticks)) if vision is not None else 0
     rng = np.random.default_rng(config.seed)
     drops = rng.random(n_vis) < config.frame_drop_probability
@@ -694,6 +701,7 @@ def run_closed_loop(
         conf = m.confidence if m.theta_deg is not None else float("nan")
         frames.append((k, k + lat, conf, False, m.theta_deg is None, m.capture_ms,
                        m.estimate_ms, m.estimator_ms))  # fmt: skip
+        ratios.append(no_ratio if m.distance_ratio is None else m.distance_ratio)
         frame_index += 1
         return m, lat
 
@@ -771,6 +779,7 @@ def run_closed_loop(
         "capture_ms": np.array(rec[5], dtype=np.float64),
         "estimate_ms": np.array(rec[6], dtype=np.float64),
         "estimator_ms": np.array(rec[7], dtype=np.float64),
+        "distance_ratio": np.array(ratios, dtype=np.float64).reshape(len(ratios), n_j),
     }
     series = {"t_s": t_s, "theta_d_deg": theta_d, "theta_c_deg": theta_c, "theta_deg": theta,
               "correction_deg": corr, "motor_deg": motor, "theta_hat_deg": theta_hat}  # fmt: skip
