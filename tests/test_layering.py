@@ -123,6 +123,15 @@ def test_starting_the_command_line_loads_no_torch():
     assert out.stdout.strip() == "False"
 
 
+def test_the_figures_load_no_optimiser():
+    """The plot modules name the open-loop fits' types in annotations only: drawing a
+    figure does not import scipy.optimize (the plant fits' solver)."""
+    code = ("import sys, endoservo.plots.loops, endoservo.plots.fig8, endoservo.plots.pose; "
+            "print('scipy.optimize' in sys.modules)")  # fmt: skip
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
 def test_the_import_reader_sees_lazy_relative_and_from_imports(tmp_path, monkeypatch):
     """The reader itself can fail: each kind of import in a fake stage module is found."""
     stage = tmp_path / "endoservo" / "control"

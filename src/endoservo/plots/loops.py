@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -12,9 +13,11 @@ import matplotlib.pyplot as plt
 import numpy as np
 from numpy.typing import NDArray
 
-from endoservo.experiments.plant_sweep import OpenLoopRun
 from endoservo.io import write_bytes_atomic
-from endoservo.plant.recordings import Recording
+
+if TYPE_CHECKING:  # annotations only: plant_sweep imports the fits (scipy.optimize)
+    from endoservo.experiments.plant_sweep import OpenLoopRun
+    from endoservo.plant.recordings import Recording
 
 
 def save_figure(fig: plt.Figure, path: Path, dpi: int = 110) -> Path:
