@@ -567,9 +567,9 @@ class FourNetworkEstimator:
             At most this many masks are estimated: every k-th non-empty one, k the
             smallest stride that keeps to the bound. On the default preset (5985 masks,
             every 3rd, 10 s on 2 cores) the medians are 0.0958 / 0.0982 against 0.0994 /
-            0.0969 over all the masks (d1 3.6 % below, d2 1.4 % above): a fixed stride
-            samples the pose grid regularly. vision-observer-pid's weighting was tuned
-            with this reference.
+            0.0969 over all the masks (d1 3.6 % below, d2 1.4 % above; a fixed stride
+            samples the pose grid regularly, which is the likely cause).
+            vision-observer-pid's weighting was tuned with this reference.
 
         Returns
         -------
